@@ -1,0 +1,51 @@
+"""`vla-sct` entry point: a lazy dispatcher over subcommands.
+
+Each subcommand lives in its own module as a function whose typed (dataclass) arguments `tyro`
+turns into flags, so heavy imports (viser, torch, ray) happen only for the command that needs them.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# name -> ("module:function", one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "app": ("app.main:main", "open the interactive viser debugger (default: embedded benchmark)"),
+    "eval": ("sct_core.evaluation.commands:eval_main", "batch evaluation and the paper's ablation"),
+    "sweep": ("sct_core.evaluation.commands:sweep_main", "sensitivity sweep over one config field"),
+    "replay": ("sct_core.recording.replay:main", "open or summarise a recorded .rrd episode"),
+    "serve-policy": ("sct_core.policies.server:main", "serve a policy over the OpenVLA /act protocol"),
+    "calibrate": ("sct_core.calibration:main", "fit trajectory-score coefficients on expert data"),
+}
+
+
+def _usage() -> str:
+    width = max(len(n) for n in COMMANDS)
+    lines = ["usage: vla-sct COMMAND [--help] [ARGS...]", "", "commands:"]
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def resolve(name: str):
+    """Import and return the function behind a subcommand."""
+    target, _ = COMMANDS[name]
+    module_name, func_name = target.split(":")
+    return getattr(importlib.import_module(module_name), func_name)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"vla-sct: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    result = resolve(name)(rest, prog=f"vla-sct {name}")
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Policies behind the `Policy` protocol: the scripted stand-in, OpenVLA (local) and remote."""

@@ -1,0 +1,78 @@
+"""Immutable per-step and per-episode records.
+
+The controller emits one `StepRecord` per control step; the app, the Rerun recorder and the
+evaluator consume these records and nothing else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sct_core.trajectory import TrajectoryScores
+
+
+@dataclass(frozen=True)
+class LWMEDiagnostics:
+    supported: bool
+    reason: str  # "" when supported, else why not ("empty memory", "no weight above floor", ...)
+    mean: np.ndarray | None  # (7,) a_mu
+    cov: np.ndarray | None  # (7, 7) Q
+    n_eff: float
+    max_raw_weight: float
+
+
+@dataclass(frozen=True)
+class TerminationDiagnostics:
+    best_score: float  # S_max; nan when there is no memory for the task
+    best_index: int  # -1 when no match
+    threshold: float  # tau
+    top: tuple[tuple[int, float], ...] = ()  # (memory index, score), best first (up to 3)
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    episode_id: str
+    step: int  # 0-based control step index
+    sim_time: float  # seconds after this step
+    original_action: np.ndarray  # (7,) what the policy asked for
+    final_action: np.ndarray  # (7,) what was sent to the env
+    perturbed: bool
+    scores: TrajectoryScores | None  # None until the evaluation window is full
+    quality_threshold: float
+    gate_open: bool
+    lwme: LWMEDiagnostics | None  # None when no perturbation was attempted this step
+    termination: TerminationDiagnostics | None  # None when module C is off or before min steps
+    stop: bool  # the controller issued a stop signal at this step
+    goal_holds: bool  # the task's goal predicate holds after this step
+    eef_pos: np.ndarray  # (3,) executed end-effector position after this step
+    eef_quat: np.ndarray  # (4,) wxyz after this step
+    bare_eef_pos: np.ndarray  # (3,) counterfactual: executed path minus accumulated perturbation
+    gripper: float
+    images: dict[str, np.ndarray]  # camera name -> upright uint8 image after this step (not copied)
+    body_xpos: np.ndarray  # (nbody, 3) for drawing / recording the scene
+    body_xquat: np.ndarray  # (nbody, 4)
+    events: tuple[str, ...] = ()  # "gate opened", "perturbation applied", "stop issued", ...
+    timings: dict[str, float] = field(default_factory=dict)  # seconds: policy, sct, env, ...
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    episode_id: str
+    env: str
+    suite: str
+    task_id: int
+    init_state: int
+    seed: int
+    protocol: str  # "first-success" | "self-stop"
+    modules: str  # "none" | "ab" | "c" | "all"
+    outcome: str  # "success" | "failure" | "error"
+    steps: int
+    self_stopped: bool
+    early_stop: bool  # stopped before the goal held
+    gate_activated: bool
+    perturbed_steps: int
+    wall_time_s: float
+    error: str = ""
+    config: dict = field(default_factory=dict)

@@ -7,10 +7,14 @@ evaluator consume these records and nothing else.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from sct_core.trajectory import TrajectoryScores
+
+if TYPE_CHECKING:
+    from sct_core.envs.base import Env, TaskSpec
 
 
 @dataclass(frozen=True)
@@ -29,6 +33,7 @@ class TerminationDiagnostics:
     best_index: int  # -1 when no match
     threshold: float  # tau
     top: tuple[tuple[int, float], ...] = ()  # (memory index, score), best first (up to 3)
+    top_images: tuple[np.ndarray, ...] = ()  # the remembered success images behind `top` (not copied)
 
 
 @dataclass(frozen=True)
@@ -76,3 +81,26 @@ class EpisodeResult:
     wall_time_s: float
     error: str = ""
     config: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EpisodeMeta:
+    episode_id: str
+    env: str
+    suite: str
+    task: TaskSpec
+    init_state: int
+    seed: int
+    protocol: str
+    modules: str
+    config: dict = field(default_factory=dict)  # the SCT config as plain JSON-able values
+
+
+class EpisodeObserver(Protocol):
+    """Consumers of an episode (Rerun recorder, app, evaluator) get exactly these three calls."""
+
+    def on_episode_start(self, meta: EpisodeMeta, env: Env) -> None: ...
+
+    def on_step(self, record: StepRecord) -> None: ...
+
+    def on_episode_end(self, result: EpisodeResult) -> None: ...

@@ -1,0 +1,265 @@
+"""`SCTConfig`: the single source of truth for the SCT controller's defaults, help text and ranges.
+
+The command line (`vla-sct eval --sct.tau 0.93`), the app's sliders (`TUNABLES`) and the recorded
+episode metadata (`config_to_dict`) are all built from this one dataclass, so a default changes in
+exactly one place. Field docstrings are the help text tyro shows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from sct_core.perturbation import PerturbationConfig
+from sct_core.trajectory import TrajectoryConfig
+from sct_core.validation import check_positive_int, check_unit_interval
+
+
+def _default_perturbation() -> PerturbationConfig:
+    # gamma is tied to the feature scale: the default features (sct_core.features) are unit-norm,
+    # so squared distances lie in [0, 4] and near neighbours sit around 0.01-0.1.
+    return PerturbationConfig(gamma=40.0)
+
+
+@dataclass(frozen=True)
+class SCTConfig:
+    """Everything the SCT layer around a policy can be told (paper Sec. 2)."""
+
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    """Trajectory Evaluation coefficients (paper Eq. 1-3)."""
+    perturbation: PerturbationConfig = field(default_factory=_default_perturbation)
+    """Grasp Perturbation coefficients (paper Eq. 4-7)."""
+    module_ab: bool = True
+    """Module A+B: evaluate the early path and perturb grasp actions when it is poor."""
+    module_c: bool = True
+    """Module C: stop when the camera view matches a remembered success image."""
+    quality_threshold: float = 0.75
+    """The gate opens when trajectory quality falls below this (paper default 0.75)."""
+    window: int = 24
+    """Evaluation window in control steps (the executed path's last `window` poses)."""
+    reevaluate: Literal["once", "sliding"] = "once"
+    """'once': evaluate when the window first fills; 'sliding': re-evaluate every step after."""
+    perturb_scope: Literal["grasp", "all"] = "grasp"
+    """'grasp': perturb from gate opening until the gripper has closed and held; 'all': every step."""
+    grasp_hold_steps: int = 5
+    """Consecutive close-commanded steps after which the grasp phase counts as done."""
+    perturb_gripper: bool = False
+    """Also perturb the gripper command (off: the policy's open/close decision is kept)."""
+    tau: float = 0.97
+    """Termination threshold: stop when the best success-image similarity S_max exceeds it."""
+    min_steps_before_stop: int = 20
+    """No termination check before this many control steps."""
+    termination_camera: str = "agentview"
+    """Camera whose image is compared against the success memories."""
+    termination_size: int | None = 64
+    """Side length images are resized to before the Pearson match (None: full resolution)."""
+    termination_grayscale: bool = True
+    """Match grayscale images (faster, and the paper's Pearson score is per pixel anyway)."""
+    feature_camera: str = "agentview"
+    """Camera behind the default visual feature v (used when a policy has no `features`)."""
+    feature_size: int = 16
+    """Side length of the downsampled image that forms the default feature vector."""
+    feature_grayscale: bool = True
+    """Default features from a grayscale image (F = size^2) instead of colour (F = 3 size^2)."""
+    memory_scope: Literal["until-success", "grasp"] = "until-success"
+    """Which steps of a successful episode enter the memory: all up to the first goal-holding step,
+    or only the steps in which the gripper was closing/closed before success."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.trajectory, TrajectoryConfig):
+            raise ValueError(f"trajectory must be a TrajectoryConfig, got {type(self.trajectory).__name__}")
+        if not isinstance(self.perturbation, PerturbationConfig):
+            raise ValueError(
+                f"perturbation must be a PerturbationConfig, got {type(self.perturbation).__name__}"
+            )
+        for name in (
+            "module_ab",
+            "module_c",
+            "perturb_gripper",
+            "termination_grayscale",
+            "feature_grayscale",
+        ):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        check_unit_interval("quality_threshold", self.quality_threshold)
+        check_unit_interval("tau", self.tau)
+        if check_positive_int("window", self.window) < 4:
+            raise ValueError(f"window must be >= 4 control steps (jerk needs 4 poses), got {self.window}")
+        check_positive_int("grasp_hold_steps", self.grasp_hold_steps)
+        if isinstance(self.min_steps_before_stop, bool) or not isinstance(self.min_steps_before_stop, int):
+            raise ValueError(f"min_steps_before_stop must be an int, got {self.min_steps_before_stop!r}")
+        if self.min_steps_before_stop < 0:
+            raise ValueError(f"min_steps_before_stop must be >= 0, got {self.min_steps_before_stop}")
+        _check_choice("reevaluate", self.reevaluate, ("once", "sliding"))
+        _check_choice("perturb_scope", self.perturb_scope, ("grasp", "all"))
+        _check_choice("memory_scope", self.memory_scope, ("until-success", "grasp"))
+        if self.termination_size is not None:
+            check_positive_int("termination_size", self.termination_size)
+        check_positive_int("feature_size", self.feature_size)
+        for name in ("termination_camera", "feature_camera"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ValueError(f"{name} must be a camera name, got {getattr(self, name)!r}")
+
+
+def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+# Ablation rows of paper Table 2: name -> (module A+B, module C).
+MODULES: dict[str, tuple[bool, bool]] = {
+    "none": (False, False),
+    "ab": (True, False),
+    "c": (False, True),
+    "all": (True, True),
+}
+
+
+def with_modules(cfg: SCTConfig, modules: str) -> SCTConfig:
+    """The same config with the module switches of one ablation row ("none", "ab", "c", "all")."""
+    if modules not in MODULES:
+        raise ValueError(f"modules must be one of {', '.join(MODULES)}; got {modules!r}")
+    ab, c = MODULES[modules]
+    return dataclasses.replace(cfg, module_ab=ab, module_c=c)
+
+
+def modules_name(cfg: SCTConfig) -> str:
+    """Inverse of `with_modules`: the ablation row a config belongs to."""
+    return next(name for name, switches in MODULES.items() if switches == (cfg.module_ab, cfg.module_c))
+
+
+def _coerce(path: str, current: Any, value: Any) -> Any:
+    """Convert a slider/CLI value to the type of the field it replaces, or say why not."""
+    if value is None:
+        return None  # only optional fields accept it; the dataclass check says so otherwise
+    if isinstance(current, bool):
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise ValueError(f"{path} expects a bool, got {value!r}")
+    if isinstance(current, int) or current is None:  # None: the optional integer sizes
+        try:
+            as_float = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path} expects an integer, got {value!r}") from None
+        if not as_float.is_integer():
+            raise ValueError(f"{path} expects an integer, got {value!r}")
+        return int(as_float)
+    if isinstance(current, float):
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path} expects a number, got {value!r}") from None
+    return value
+
+
+def replace_path(cfg: Any, path: str, value: Any, _prefix: str = "") -> Any:
+    """Return `cfg` with the (dotted) field `path` set to `value`, validated by the dataclasses.
+
+    `replace_path(cfg, "perturbation.alpha", 0.3)`; an unknown field raises a ValueError listing
+    the fields that exist at that level.
+    """
+    head, _, rest = path.partition(".")
+    names = [f.name for f in dataclasses.fields(cfg)]
+    if head not in names:
+        raise ValueError(
+            f"unknown config field {_prefix + path!r}: {type(cfg).__name__} has {', '.join(names)}"
+        )
+    current = getattr(cfg, head)
+    if rest:
+        if not dataclasses.is_dataclass(current):
+            raise ValueError(f"config field {_prefix + head!r} has no sub-field {rest!r}")
+        return dataclasses.replace(cfg, **{head: replace_path(current, rest, value, f"{_prefix}{head}.")})
+    if dataclasses.is_dataclass(current):
+        raise ValueError(f"config field {_prefix + path!r} is a group; name one of its fields")
+    return dataclasses.replace(cfg, **{head: _coerce(_prefix + path, current, value)})
+
+
+def get_path(cfg: Any, path: str) -> Any:
+    """The value of a dotted field (`get_path(cfg, "perturbation.alpha")`)."""
+    for part in path.split("."):
+        if not dataclasses.is_dataclass(cfg) or part not in {f.name for f in dataclasses.fields(cfg)}:
+            raise ValueError(f"unknown config field {path!r}")
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def config_to_dict(cfg: Any) -> dict:
+    """Plain JSON-able values (tuples become lists)."""
+    out: dict = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = config_to_dict(value)
+        elif isinstance(value, tuple):
+            out[f.name] = list(value)
+        else:
+            out[f.name] = value
+    return out
+
+
+def config_from_dict(data: dict, cls: type = SCTConfig) -> Any:
+    """Inverse of `config_to_dict`; unknown keys are an error, missing keys take the defaults."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__} must be read from a dict, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} field(s) {', '.join(unknown)}; known: {', '.join(fields)}")
+    kwargs = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[name] = config_from_dict(value, hint)
+        elif isinstance(value, list):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+@dataclass(frozen=True)
+class Tunable:
+    """One knob the app shows as a slider: dotted config path, label, range, step and help."""
+
+    path: str
+    label: str
+    low: float
+    high: float
+    step: float
+    help: str
+
+    def __post_init__(self) -> None:
+        if not self.low < self.high or self.step <= 0:
+            raise ValueError(f"Tunable {self.path}: need low < high and step > 0")
+
+
+def _tunables(*items: Tunable) -> dict[str, Tunable]:
+    return {item.path.split(".")[-1]: item for item in items}
+
+
+TUNABLES: dict[str, Tunable] = _tunables(
+    Tunable("quality_threshold", "quality threshold", 0.0, 1.0, 0.01, "gate opens when quality < this"),
+    Tunable("window", "window (steps)", 4, 96, 1, "evaluation window in control steps"),
+    Tunable("tau", "termination tau", 0.5, 1.0, 0.001, "stop when best success similarity > tau"),
+    Tunable("min_steps_before_stop", "min steps before stop", 0, 200, 1, "no stop before this step"),
+    Tunable("perturbation.alpha", "alpha (pull to mean)", 0.0, 1.0, 0.01, "Eq. 7 gravity term weight"),
+    Tunable("perturbation.beta", "beta (anisotropic)", 0.0, 2.0, 0.01, "Eq. 7 scale of N(0, beta Q_reg)"),
+    Tunable("perturbation.temperature", "temperature T", 0.0, 2.0, 0.01, "Eq. 7 sampling temperature"),
+    Tunable("perturbation.sigma", "sigma (isotropic)", 0.0, 0.5, 0.005, "Eq. 7 isotropic noise std"),
+    Tunable("perturbation.gamma", "gamma (RBF)", 0.1, 200.0, 0.1, "Eq. 4 RBF decay rate"),
+)
+
+
+def _check_tunables() -> None:
+    # A typo in the table must fail at import, not when a user drags a slider.
+    cfg = SCTConfig()
+    for t in TUNABLES.values():
+        get_path(cfg, t.path)
+
+
+_check_tunables()

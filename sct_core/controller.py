@@ -1,0 +1,278 @@
+"""The SCT control layer around any policy: evaluate, gate, perturb, terminate (paper Sec. 2).
+
+`SCTController.step(obs, policy_action, rng)` is called once per control step with the
+observation the policy acted on and the action it asked for, and returns a `ControllerDecision`:
+the action to execute and everything the step record needs to explain it.
+
+- Trajectory Evaluation (module A) scores the executed end-effector path, i.e. the poses observed
+  so far (reset pose included); once `window` poses exist the last `window` of them are scored,
+  once ("once") or every step ("sliding").
+- The gate opens when quality < `quality_threshold`. While open, Grasp Perturbation (module B)
+  replaces the policy action by Eq. 7's perturbed one. With `perturb_scope="grasp"` the gate
+  closes when the gripper has been commanded closed for `grasp_hold_steps` consecutive steps
+  (counted from the opening); with "all" it stays open. Under "sliding" a closed gate may reopen
+  only while the gripper is commanded open (a grasp is still to come).
+- Termination Detection (module C), after `min_steps_before_stop` steps, matches the current
+  camera image against this task's success images; the stop flag is set iff S_max > tau. A stop
+  refers to the observation passed in: the runner then withholds the action.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sct_core.config import SCTConfig, config_to_dict
+from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
+from sct_core.memory import ExperienceMemory
+from sct_core.perturbation import GraspPerturber
+from sct_core.policies.base import FeatureExtractor
+from sct_core.records import LWMEDiagnostics, TerminationDiagnostics
+from sct_core.termination import Preprocess, TerminationDetector
+from sct_core.trajectory import TrajectoryEvaluator, TrajectoryScores
+
+TOP_K = 3  # nearest success images reported per step (the app shows three)
+
+
+def task_key(task: TaskSpec) -> str:
+    """Memory key of a task: memories never mix tasks (or suites)."""
+    return f"{task.suite}/{task.task_id}"
+
+
+@dataclass(frozen=True)
+class ControllerDecision:
+    final_action: np.ndarray  # (7,) what to send to the env (unless `stop`)
+    original_action: np.ndarray  # (7,) the policy's action, validated
+    perturbed: bool
+    scores: TrajectoryScores | None  # latest evaluation; None before the window is full
+    gate_open: bool  # gate state when this step's action was chosen
+    lwme: LWMEDiagnostics | None  # None when no perturbation was attempted
+    termination: TerminationDiagnostics | None  # None when module C is off or before min steps
+    stop: bool
+    displacement: np.ndarray  # (3,) metres: accumulated sum of pos_scale * (final - original)[:3]
+    feature: np.ndarray  # visual feature v of `obs` (the memory stores it for successful episodes)
+    events: tuple[str, ...] = ()
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_changes(old: SCTConfig, new: SCTConfig) -> list[str]:
+    """Human-readable `path: old -> new` lines for every field that differs."""
+    a, b = _flatten(config_to_dict(old)), _flatten(config_to_dict(new))
+    return [f"{k}: {a[k]!r} -> {b[k]!r}" for k in a if a[k] != b[k]]
+
+
+class SCTController:
+    """Wraps a policy's actions with the three SCT modules. One instance serves many episodes."""
+
+    def __init__(
+        self,
+        config: SCTConfig,
+        memory: ExperienceMemory,
+        features: FeatureExtractor,
+        action_spec: ActionSpec | None = None,
+    ) -> None:
+        if not isinstance(config, SCTConfig):
+            raise ValueError(f"config must be an SCTConfig, got {type(config).__name__}")
+        self.memory = memory
+        self.features = features
+        self._spec = action_spec
+        self._pending: SCTConfig | None = None
+        self._apply(config)
+        self._task: TaskSpec | None = None
+
+    # -- configuration -------------------------------------------------------------------------
+    @property
+    def config(self) -> SCTConfig:
+        return self._cfg
+
+    def update_config(self, new_cfg: SCTConfig) -> None:
+        """Use `new_cfg` from the next `step` on (the change is listed in that step's events)."""
+        if not isinstance(new_cfg, SCTConfig):
+            raise ValueError(f"new_cfg must be an SCTConfig, got {type(new_cfg).__name__}")
+        self._pending = new_cfg
+
+    def _apply(self, cfg: SCTConfig) -> None:
+        self._cfg = cfg
+        self._evaluator = TrajectoryEvaluator(cfg.trajectory)
+        self._detector = TerminationDetector(
+            cfg.tau, Preprocess(cfg.termination_size, cfg.termination_grayscale)
+        )
+        self._detector_key: str | None = None  # filled lazily for the current task
+        self._perturber = None if self._spec is None else self._make_perturber()
+
+    def _make_perturber(self) -> GraspPerturber:
+        return GraspPerturber(self._cfg.perturbation, self._spec.low, self._spec.high)
+
+    def set_memory(self, memory: ExperienceMemory) -> None:
+        """Swap the experience memory (e.g. after the app reloads it); used from the next step."""
+        self.memory = memory
+        self._detector_key = None
+
+    # -- episode -------------------------------------------------------------------------------
+    def reset(self, task: TaskSpec, obs: Observation, action_spec: ActionSpec | None = None) -> None:
+        """Start an episode on `task` whose first observation is `obs`."""
+        if action_spec is not None:
+            self._spec = action_spec
+        if self._spec is None:
+            raise ValueError("SCTController needs the env's action_spec (pass it to __init__ or reset)")
+        if self._pending is not None:
+            self._apply(self._pending)
+            self._pending = None
+        self._perturber = self._make_perturber()
+        self._task = task
+        self._key = task_key(task)
+        self._detector_key = None
+        self._positions = [np.asarray(obs.eef_pos, dtype=np.float64).copy()]
+        self._quats = [np.asarray(obs.eef_quat, dtype=np.float64).copy()]
+        self._t = 0
+        self._scores: TrajectoryScores | None = None
+        self._evaluated = False
+        self._gate = False
+        self._ever_opened = False
+        self._held = 0  # consecutive close-commanded steps since the gate opened
+        self._closing = 0  # consecutive close-commanded steps (any gate state)
+        self._displacement = np.zeros(3)
+
+    def _record_pose(self, obs: Observation) -> None:
+        # Step 0's obs is the reset observation, already on the path.
+        if self._t > 0:
+            self._positions.append(np.asarray(obs.eef_pos, dtype=np.float64).copy())
+            self._quats.append(np.asarray(obs.eef_quat, dtype=np.float64).copy())
+
+    def step(
+        self, obs: Observation, policy_action: np.ndarray, rng: np.random.Generator
+    ) -> ControllerDecision:
+        if self._task is None:
+            raise RuntimeError("call SCTController.reset(task, obs) before step()")
+        events: list[str] = []
+        if self._pending is not None:
+            changes = config_changes(self._cfg, self._pending)
+            self._apply(self._pending)
+            self._pending = None
+            if changes:
+                events.append("config changed: " + "; ".join(changes))
+        cfg = self._cfg
+        action = validate_action(policy_action)
+        self._record_pose(obs)
+        closing = action[6] > 0
+        self._closing = self._closing + 1 if closing else 0
+        feature = np.asarray(self.features(obs), dtype=np.float32)
+
+        if cfg.module_ab:
+            self._evaluate_and_gate(closing, events)
+        elif self._gate:
+            self._gate = False
+            events.append("gate closed (module A+B off)")
+        gate_now = self._gate
+
+        final, lwme, perturbed = action, None, False
+        if gate_now:
+            final, lwme, perturbed = self._perturb(action, feature, rng, events)
+            self._held = self._held + 1 if closing else 0
+            if cfg.perturb_scope == "grasp" and self._held >= cfg.grasp_hold_steps:
+                self._gate = False
+                events.append(f"grasp phase done: gate closed after {cfg.grasp_hold_steps} closed steps")
+
+        termination, stop = self._terminate(obs, events)
+        self._t += 1
+        return ControllerDecision(
+            final_action=final,
+            original_action=action,
+            perturbed=perturbed,
+            scores=self._scores,
+            gate_open=gate_now,
+            lwme=lwme,
+            termination=termination,
+            stop=stop,
+            displacement=self._displacement.copy(),
+            feature=feature,
+            events=tuple(events),
+        )
+
+    # -- modules -------------------------------------------------------------------------------
+    def _evaluate_and_gate(self, closing: bool, events: list[str]) -> None:
+        cfg = self._cfg
+        if len(self._positions) < cfg.window:
+            return
+        if self._evaluated and cfg.reevaluate == "once":
+            return
+        pos = np.asarray(self._positions[-cfg.window :])
+        quat = np.asarray(self._quats[-cfg.window :])
+        self._scores = self._evaluator.evaluate(pos, quat, self._spec.control_dt)
+        self._evaluated = True
+        low = self._scores.quality < cfg.quality_threshold
+        # Under "sliding" a gate closed by a finished grasp reopens only before the next grasp.
+        may_open = not self._ever_opened or (cfg.reevaluate == "sliding" and not closing)
+        if low and not self._gate and may_open:
+            self._gate, self._ever_opened, self._held = True, True, 0
+            events.append(f"gate opened (quality {self._scores.quality:.3f} < {cfg.quality_threshold:.3f})")
+
+    def _perturb(
+        self, action: np.ndarray, feature: np.ndarray, rng: np.random.Generator, events: list[str]
+    ) -> tuple[np.ndarray, LWMEDiagnostics, bool]:
+        feats = self.memory.features(self._key)
+        acts = self.memory.actions(self._key)
+        if len(feats) and np.shape(feats)[1] != feature.size:
+            raise ValueError(
+                f"memory features for {self._key!r} have dim {np.shape(feats)[1]} but the feature "
+                f"extractor gives {feature.size}: the memory was built with other features"
+            )
+        out = self._perturber.propose(action, feats, acts, feature, rng)
+        lwme = out.diagnostics()
+        if not out.supported:
+            return action, lwme, False
+        final = np.asarray(out.final_action, dtype=np.float64).copy()
+        if not self._cfg.perturb_gripper:
+            final[6] = action[6]
+        executed_original = np.clip(action, self._spec.low, self._spec.high)
+        self._displacement += self._spec.pos_scale * (final - executed_original)[:3]
+        events.append("perturbation applied")
+        return final, lwme, True
+
+    def _success_detector(self) -> TerminationDetector:
+        if self._detector_key != self._key:
+            self._detector.clear()
+            for img in self.memory.success_images(self._key):
+                self._detector.add(img, self._key)
+            self._detector_key = self._key
+        return self._detector
+
+    def _terminate(self, obs: Observation, events: list[str]) -> tuple[TerminationDiagnostics | None, bool]:
+        cfg = self._cfg
+        if not cfg.module_c or self._t < cfg.min_steps_before_stop:
+            return None, False
+        if cfg.termination_camera not in obs.images:
+            raise ValueError(
+                f"termination_camera {cfg.termination_camera!r} not in the observation "
+                f"(has {', '.join(obs.images)})"
+            )
+        detector = self._success_detector()
+        matches = detector.top_k(obs.images[cfg.termination_camera], self._key, TOP_K)
+        if not matches:
+            return TerminationDiagnostics(float("nan"), -1, cfg.tau), False
+        images = self.memory.success_images(self._key)
+        diag = TerminationDiagnostics(
+            best_score=float(matches[0].score),
+            best_index=int(matches[0].index),
+            threshold=cfg.tau,
+            top=tuple((int(m.index), float(m.score)) for m in matches),
+            top_images=tuple(images[m.index] for m in matches),
+        )
+        stop = diag.best_score > cfg.tau
+        if stop:
+            events.append(f"stop issued (S_max {diag.best_score:.4f} > tau {cfg.tau:.4f})")
+        return diag, stop
+
+    @property
+    def step_count(self) -> int:
+        return self._t

@@ -1,0 +1,145 @@
+"""Gauges: why SCT acted at this step, as bars with threshold ticks plus gate and stop badges.
+
+`gauge_rows(record, max_steps)` is pure (tested); `GaugesView` renders it as one HTML block and
+keeps a few numbers as read-only fields that tests and the browser can read.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from dataclasses import dataclass
+
+import viser
+
+from sct_core.records import StepRecord
+
+GOOD, BAD, NEUTRAL = "#2ca02c", "#d62728", "#1f77b4"
+
+
+@dataclass(frozen=True)
+class Gauge:
+    label: str
+    value: float  # NaN when unknown
+    low: float
+    high: float
+    threshold: float | None  # drawn as a tick; NaN/None for none
+    good_above: bool  # colour: green when value is on the good side of the threshold
+    text: str
+
+    @property
+    def fraction(self) -> float:
+        if not math.isfinite(self.value) or self.high <= self.low:
+            return 0.0
+        return min(1.0, max(0.0, (self.value - self.low) / (self.high - self.low)))
+
+    @property
+    def color(self) -> str:
+        if self.threshold is None or not math.isfinite(self.value) or not math.isfinite(self.threshold):
+            return NEUTRAL
+        return GOOD if (self.value >= self.threshold) == self.good_above else BAD
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.3f}" if math.isfinite(x) else "—"
+
+
+def gauge_rows(record: StepRecord, max_steps: int) -> list[Gauge]:
+    """The gauges for one step: scores vs the quality threshold, S_max vs τ, n_eff, step vs limit."""
+    rows: list[Gauge] = []
+    q = record.quality_threshold
+    s = record.scores
+    for name in ("efficiency", "stability", "smoothness", "quality"):
+        v = float(getattr(s, name)) if s is not None else math.nan
+        rows.append(Gauge(name, v, 0.0, 1.0, q, True, f"{_fmt(v)} / {q:.2f}"))
+    t = record.termination
+    best = float(t.best_score) if t is not None else math.nan
+    tau = float(t.threshold) if t is not None else math.nan
+    # Above τ means "stop": red marks the stop side so a premature stop stands out.
+    rows.append(Gauge("termination S_max", best, 0.0, 1.0, tau, False, f"{_fmt(best)} / τ {_fmt(tau)}"))
+    n_eff = float(record.lwme.n_eff) if record.lwme is not None else math.nan
+    rows.append(
+        Gauge(
+            "LWME n_eff",
+            n_eff,
+            0.0,
+            max(10.0, n_eff if math.isfinite(n_eff) else 0),
+            None,
+            True,
+            _fmt(n_eff) if math.isfinite(n_eff) else "—",
+        )
+    )
+    steps = record.step + 1
+    rows.append(Gauge("step", float(steps), 0.0, float(max_steps), None, True, f"{steps} / {max_steps}"))
+    return rows
+
+
+def badges(record: StepRecord) -> list[tuple[str, str]]:
+    """(text, colour) badges for the discrete state at this step."""
+    out = [("gate open" if record.gate_open else "gate closed", BAD if record.gate_open else GOOD)]
+    if record.perturbed:
+        out.append(("perturbed", "#ff7f0e"))
+    if record.lwme is not None and not record.lwme.supported:
+        out.append((f"no LWME support: {record.lwme.reason}", "#7f7f7f"))
+    out.append(("STOP issued" if record.stop else "running", BAD if record.stop else NEUTRAL))
+    if record.goal_holds:
+        out.append(("goal holds", GOOD))
+    return out
+
+
+def render_html(rows: list[Gauge], badge_list: list[tuple[str, str]], headline: str) -> str:
+    parts = [
+        '<div style="font-size:0.8em;line-height:1.25">',
+        f'<div style="margin-bottom:4px">{html.escape(headline)}</div>',
+    ]
+    for text, color in badge_list:
+        parts.append(
+            f'<span style="display:inline-block;padding:1px 6px;margin:0 4px 4px 0;border-radius:8px;'
+            f'background:{color};color:white">{html.escape(text)}</span>'
+        )
+    parts.append('<table style="width:100%;border-collapse:collapse">')
+    for g in rows:
+        tick = ""
+        if g.threshold is not None and math.isfinite(g.threshold) and g.high > g.low:
+            left = 100.0 * min(1.0, max(0.0, (g.threshold - g.low) / (g.high - g.low)))
+            tick = (
+                f'<div style="position:absolute;left:{left:.1f}%;top:-2px;bottom:-2px;'
+                'width:2px;background:#222"></div>'
+            )
+        bar = (
+            f'<div style="position:relative;height:9px;background:#e6e6e6;border-radius:3px">'
+            f'<div style="width:{100 * g.fraction:.1f}%;height:100%;background:{g.color};'
+            'border-radius:3px"></div>'
+            f"{tick}</div>"
+        )
+        parts.append(
+            f'<tr><td style="white-space:nowrap;padding-right:6px">{html.escape(g.label)}</td>'
+            f'<td style="width:50%">{bar}</td>'
+            f'<td style="white-space:nowrap;text-align:right;padding-left:6px;font-family:monospace">'
+            f"{html.escape(g.text)}</td></tr>"
+        )
+    parts.append("</table></div>")
+    return "".join(parts)
+
+
+class GaugesView:
+    def __init__(self, server: viser.ViserServer):
+        gui = server.gui
+        self.html = gui.add_html(render_html([], [], "no episode yet"))
+        self.step = gui.add_number("Step", 0, step=1, disabled=True)
+        self.quality = gui.add_number("Quality", 0.0, step=0.001, disabled=True)
+        self.best_score = gui.add_number("S_max", 0.0, step=0.001, disabled=True)
+
+    def update(self, record: StepRecord, max_steps: int, headline: str) -> None:
+        self.html.content = render_html(gauge_rows(record, max_steps), badges(record), headline)
+        self.step.value = record.step + 1
+        if record.scores is not None:
+            self.quality.value = round(float(record.scores.quality), 3)
+        if record.termination is not None and math.isfinite(record.termination.best_score):
+            self.best_score.value = round(float(record.termination.best_score), 3)
+
+    def clear(self, headline: str) -> None:
+        self.html.content = render_html([], [], headline)
+        self.step.value = 0
+        self.quality.value = 0.0
+        self.best_score.value = 0.0

@@ -1,0 +1,49 @@
+"""Builds every widget of the page once, in reading order: what happened (title, gauges, images),
+what to do (tabs: episode, SCT knobs, memory and recording), then the time series."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import viser
+
+from app.gauges import GaugesView
+from app.images import ImagesView
+from app.panels import Controls, EpisodePanel, KnobsPanel, MemoryPanel, RecordingPanel
+from app.plots import PlotsView
+from sct_core.config import SCTConfig
+
+
+@dataclass
+class Page:
+    title: viser.GuiMarkdownHandle
+    gauges: GaugesView
+    images: ImagesView
+    outcome: viser.GuiMarkdownHandle
+    episode: EpisodePanel
+    knobs: KnobsPanel
+    memory: MemoryPanel
+    recording: RecordingPanel
+    plots: PlotsView
+
+
+def build_page(
+    server: viser.ViserServer, controls: Controls, cfg: SCTConfig, suites: tuple[str, ...], suite: str
+) -> Page:
+    gui = server.gui
+    gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
+    title = gui.add_markdown("**vla-sct**: starting…")
+    gauges = GaugesView(server)
+    images = ImagesView(server)
+    outcome = gui.add_markdown(" ")
+    tabs = gui.add_tab_group()
+    with tabs.add_tab("Episode", viser.Icon.PLAYER_PLAY):
+        episode = EpisodePanel(server, controls, suites, suite)
+    with tabs.add_tab("SCT knobs", viser.Icon.ADJUSTMENTS):
+        knobs = KnobsPanel(server, controls, cfg)
+    with tabs.add_tab("Memory", viser.Icon.DATABASE):
+        memory = MemoryPanel(server, controls)
+        recording = RecordingPanel(server)
+    with gui.add_folder("Time series", expand_by_default=True):
+        plots = PlotsView(server)
+    return Page(title, gauges, images, outcome, episode, knobs, memory, recording, plots)

@@ -1,0 +1,100 @@
+"""`vla-sct app`: the interactive debugger page at http://127.0.0.1:8080 (embedded benchmark,
+scripted stand-in policy, all SCT modules on by default)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import tyro
+import viser
+
+from app.layout import build_page
+from app.session import EpisodeChoice, Session, SessionOptions
+from app.view import AppView
+from app.wiring import build_recorder, suites_for
+from sct_core.config import SCTConfig, with_modules
+
+
+@dataclass(frozen=True)
+class AppConfig:
+    """Open the VLA-SCT debugger in the browser."""
+
+    env: Literal["embedded", "libero"] = "embedded"
+    """Benchmark: the embedded MuJoCo tabletop or real LIBERO (needs the [libero] extra)."""
+    suite: str = "spatial"
+    """Suite to open (embedded: spatial, object, goal, long; libero: libero_spatial, ...)."""
+    task: int = 0
+    """Task id within the suite."""
+    init_state: int = 0
+    """Stored initial state of the task."""
+    seed: int = 0
+    """Episode seed (policy noise and perturbation sampling)."""
+    protocol: Literal["first-success", "self-stop"] = "first-success"
+    """first-success ends at the first step where the goal holds; self-stop only on a stop or the limit."""
+    policy: Literal["scripted", "openvla", "remote"] = "scripted"
+    """Policy: the scripted stand-in, a local OpenVLA checkpoint, or a remote OpenVLA-protocol server."""
+    url: str | None = None
+    """Server URL for --policy remote (e.g. http://gpu-box:8000)."""
+    host: str = "127.0.0.1"
+    """Interface to serve the page on (127.0.0.1: this machine only)."""
+    port: int = 8080
+    """Port of the page (0: any free port)."""
+    memory: Path | None = None
+    """Experience memory file (default ~/.cache/vla-sct/memory-<env>-<suite>.npz)."""
+    warmup_episodes: int = 4
+    """Bare-policy episodes run to fill an empty memory for the chosen task (0: none)."""
+    learn_online: bool = False
+    """Add each successful episode to the memory (off: re-runs see the same memory)."""
+    modules: Literal["none", "ab", "c", "all"] = "all"
+    """SCT modules at start: none, ab (evaluation + perturbation), c (termination), all."""
+    record: Literal["all", "failures", "none"] = "all"
+    """Record episodes to Rerun .rrd files: all, only failures, or none."""
+    record_dir: Path = Path("recordings")
+    """Folder the .rrd files go to."""
+    sct: SCTConfig = field(default_factory=SCTConfig)
+    """Initial SCT settings (the sliders start here)."""
+
+    def __post_init__(self) -> None:
+        suites = suites_for(self.env)
+        if self.suite not in suites:
+            raise ValueError(
+                f"suite must be one of {', '.join(suites)} for --env {self.env}; got {self.suite!r}"
+            )
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be in [0, 65535], got {self.port}")
+        if self.policy == "remote" and not self.url:
+            raise ValueError("--policy remote needs --url (the OpenVLA-protocol server)")
+
+
+def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
+    """Build page, view and session on `server` and open the first episode (paused)."""
+    sct = with_modules(cfg.sct, cfg.modules)
+    options = SessionOptions(cfg.env, cfg.policy, cfg.url, cfg.memory, cfg.warmup_episodes, cfg.learn_online)
+    choice = EpisodeChoice(cfg.suite, cfg.task, cfg.init_state, cfg.seed, cfg.protocol)
+    session = Session(options, choice, sct, build_recorder(cfg.record, cfg.record_dir), cfg.record)
+    page = build_page(server, session, sct, suites_for(cfg.env), cfg.suite)
+    session.attach(page, AppView(server, page))
+    session.open()
+    return session
+
+
+def main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(AppConfig, args=argv, prog=prog)
+    server = viser.ViserServer(host=cfg.host, port=cfg.port, label="vla-sct", verbose=False)
+    session = create_app(server, cfg)
+    session.start()
+    if cfg.warmup_episodes > 0 and session.needs_warm_up():
+        session.request_warm_up()
+    print(f"vla-sct app: open http://{cfg.host}:{server.get_port()}  (Ctrl+C to quit)", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
+        server.stop()
+    return 0

@@ -1,0 +1,193 @@
+"""GUI controls: episode choice and transport, SCT knobs from `sct_core.config.TUNABLES`, module
+toggles, memory and recording. Panels only translate widget events into `Controls` calls."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import viser
+
+from sct_core.config import TUNABLES, SCTConfig, Tunable, get_path
+
+PROTOCOLS = ("first-success", "self-stop")
+
+
+class Controls(Protocol):
+    """What the panels ask of the session (`app.session.Session` implements it)."""
+
+    def play(self) -> None: ...
+    def pause(self) -> None: ...
+    def request_step(self) -> None: ...
+    def request_reset(self) -> None: ...
+    def request_rerun(self) -> None: ...
+    def set_speed(self, steps_per_s: float) -> None: ...
+    def request_choice(self, **changes) -> None: ...
+    def set_param(self, path: str, value: object) -> None: ...
+    def request_warm_up(self) -> None: ...
+    def request_clear_memory(self) -> None: ...
+    def request_reload_memory(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class TaskOption:
+    task_id: int
+    label: str  # what the dropdown shows
+
+
+def task_options(tasks) -> list[TaskOption]:
+    """Dropdown labels "<id>: <name>" for `Env.tasks()` (unique by construction)."""
+    return [TaskOption(t.task_id, f"{t.task_id}: {t.name}") for t in tasks]
+
+
+def is_integer_knob(cfg: SCTConfig, tunable: Tunable) -> bool:
+    value = get_path(cfg, tunable.path)
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+class EpisodePanel:
+    """Suite / task / initial state / seed / protocol, and play, pause, step, reset, re-run, speed."""
+
+    def __init__(self, server: viser.ViserServer, controls: Controls, suites: tuple[str, ...], suite: str):
+        gui = server.gui
+        self._controls = controls
+        self._options: list[TaskOption] = []
+        self.suite = gui.add_dropdown("Suite", suites, initial_value=suite)
+        self.task = gui.add_dropdown("Task", ("(loading)",))
+        self.init_state = gui.add_slider("Initial state", min=0, max=49, step=1, initial_value=0)
+        self.seed = gui.add_number("Seed", 0, min=0, step=1)
+        self.protocol = gui.add_dropdown("Protocol", PROTOCOLS, initial_value=PROTOCOLS[0])
+        self.transport = gui.add_button_group("Run", ("Play", "Pause", "Step", "Reset"))
+        self.rerun = gui.add_button(
+            "Re-run with these settings", icon=viser.Icon.REFRESH, hint="same initial state and seed"
+        )
+        self.speed = gui.add_slider("Speed (steps/s, 0 = max)", min=0, max=60, step=1, initial_value=20)
+        self._muted = False  # True while the session writes the widgets (no feedback loop)
+
+        self.suite.on_update(lambda _: self._changed(suite=self.suite.value))
+        self.task.on_update(lambda _: self._changed(task_id=self._task_id()))
+        self.init_state.on_update(lambda _: self._changed(init_state=int(self.init_state.value)))
+        self.seed.on_update(lambda _: self._changed(seed=int(self.seed.value)))
+        self.protocol.on_update(lambda _: self._changed(protocol=self.protocol.value))
+        self.transport.on_click(lambda event: self._transport(event.target.value))
+        self.rerun.on_click(lambda _: controls.request_rerun())
+        self.speed.on_update(lambda _: controls.set_speed(float(self.speed.value)))
+
+    def _transport(self, which: str) -> None:
+        action = {
+            "Play": self._controls.play,
+            "Pause": self._controls.pause,
+            "Step": self._controls.request_step,
+            "Reset": self._controls.request_reset,
+        }[which]
+        action()
+
+    def _task_id(self) -> int:
+        for option in self._options:
+            if option.label == self.task.value:
+                return option.task_id
+        raise ValueError(f"unknown task {self.task.value!r}")
+
+    def _changed(self, **changes) -> None:
+        if not self._muted:
+            self._controls.request_choice(**changes)
+
+    def show_choice(
+        self, tasks, task_id: int, init_state: int, num_init_states: int, seed: int, protocol: str, suite: str
+    ) -> None:
+        """Reflect the session's episode choice without triggering callbacks back into it."""
+        self._muted = True
+        try:
+            self._options = task_options(tasks)
+            self.task.options = tuple(o.label for o in self._options)
+            self.task.value = next(o.label for o in self._options if o.task_id == task_id)
+            self.init_state.max = max(1, num_init_states - 1)
+            self.init_state.value = init_state
+            self.seed.value = seed
+            self.protocol.value = protocol
+            self.suite.value = suite
+        finally:
+            self._muted = False
+
+
+class KnobsPanel:
+    """One slider per tunable SCT knob and a checkbox per module; changes apply from the next step."""
+
+    def __init__(self, server: viser.ViserServer, controls: Controls, cfg: SCTConfig):
+        gui = server.gui
+        self.module_ab = gui.add_checkbox(
+            "A+B: evaluate + perturb", cfg.module_ab, hint="trajectory evaluation gate and grasp perturbation"
+        )
+        self.module_c = gui.add_checkbox(
+            "C: termination", cfg.module_c, hint="stop when the view matches a success memory"
+        )
+        self.sliders: dict[str, viser.GuiSliderHandle] = {}
+        for tunable in TUNABLES.values():
+            integer = is_integer_knob(cfg, tunable)
+            cast = int if integer else float
+            self.sliders[tunable.path] = gui.add_slider(
+                tunable.label,
+                min=cast(tunable.low),
+                max=cast(tunable.high),
+                step=cast(tunable.step),
+                initial_value=cast(get_path(cfg, tunable.path)),
+                hint=tunable.help,
+            )
+        self._muted = False
+        self.module_ab.on_update(lambda _: self._set("module_ab", bool(self.module_ab.value)))
+        self.module_c.on_update(lambda _: self._set("module_c", bool(self.module_c.value)))
+        for path, slider in self.sliders.items():
+            slider.on_update(lambda _, p=path, s=slider: self._set(p, s.value))
+        self._controls = controls
+
+    def _set(self, path: str, value: object) -> None:
+        if not self._muted:
+            self._controls.set_param(path, value)
+
+    def show(self, cfg: SCTConfig) -> None:
+        self._muted = True
+        try:
+            self.module_ab.value = cfg.module_ab
+            self.module_c.value = cfg.module_c
+            for path, slider in self.sliders.items():
+                slider.value = get_path(cfg, path)
+        finally:
+            self._muted = False
+
+
+class MemoryPanel:
+    """Memory summary, warm-up progress, and warm-up / clear / reload buttons."""
+
+    def __init__(self, server: viser.ViserServer, controls: Controls):
+        gui = server.gui
+        self.summary = gui.add_markdown("memory: not loaded")
+        self.progress = gui.add_progress_bar(0.0, animated=False, visible=False)
+        self.buttons = gui.add_button_group("Memory", ("Warm up", "Clear", "Reload"))
+        actions = {
+            "Warm up": controls.request_warm_up,
+            "Clear": controls.request_clear_memory,
+            "Reload": controls.request_reload_memory,
+        }
+        self.buttons.on_click(lambda event: actions[event.target.value]())
+
+    def show(self, text: str) -> None:
+        self.summary.content = text
+
+    def show_progress(self, done: int, total: int, text: str) -> None:
+        self.progress.visible = done < total
+        self.progress.value = 100.0 * done / max(1, total)
+        self.summary.content = text
+
+
+class RecordingPanel:
+    def __init__(self, server: viser.ViserServer):
+        self.text = server.gui.add_markdown("recording: none yet")
+
+    def show(self, path: str | None, mode: str) -> None:
+        if mode == "none":
+            self.text.content = "Recording is off (`--record none`)."
+        elif path is None:
+            self.text.content = "No recording yet."
+        else:
+            note = " (kept only if the episode fails)" if mode == "failures" else ""
+            self.text.content = f"Rerun file{note}:\n\n`{path}`\n\nReplay: `vla-sct replay {path}`"

@@ -1,0 +1,162 @@
+"""The 3-D view: the MuJoCo scene drawn by mjviser plus the SCT overlays.
+
+Overlays: the executed end-effector path (perturbed segments in a second colour), the bare
+policy's counterfactual path, the previous run's path (after "Re-run"), a marker where the gate
+opened, and arrows for the policy's translation and the LWME mean translation.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import viser
+import viser.transforms as vtf
+from mjviser import ViserMujocoScene
+
+# Colours (RGB 0-255): chosen to read on viser's light background.
+EXECUTED = (31, 119, 180)
+PERTURBED = (255, 127, 14)
+BARE = (150, 150, 150)
+PREVIOUS = (148, 103, 189)
+GATE = (214, 39, 40)
+POLICY_ARROW = (120, 120, 120)
+LWME_ARROW = (44, 160, 44)
+
+# Arrows show a translation action (in [-1, 1] units) scaled to this many metres per unit, so a
+# full-scale action is visible at table scale.
+ARROW_METRES_PER_UNIT = 0.12
+
+
+def segments(points: np.ndarray) -> np.ndarray:
+    """Consecutive point pairs (N, 3) -> (N-1, 2, 3); fewer than 2 points give one degenerate pair
+    (viser needs at least one segment)."""
+    p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    if len(p) < 2:
+        p = np.repeat(p[:1] if len(p) else np.zeros((1, 3), np.float32), 2, axis=0)
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def segment_colors(perturbed: np.ndarray, n_points: int) -> np.ndarray:
+    """Per-segment colours (N-1, 2, 3): a segment is perturbed when the step ending it was."""
+    flags = np.asarray(perturbed, dtype=bool).reshape(-1)[1:n_points]
+    colors = np.where(flags[:, None], np.array(PERTURBED), np.array(EXECUTED)).astype(np.uint8)
+    if len(colors) == 0:
+        colors = np.array([EXECUTED], dtype=np.uint8)
+    return np.repeat(colors[:, None, :], 2, axis=1)
+
+
+class SceneView:
+    """Owns the 3-D scene of one viser server. Not thread-safe: the session calls it under its lock."""
+
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        self.mujoco: ViserMujocoScene | None = None
+        self._model: mujoco.MjModel | None = None
+        self._mocap_bodies = np.zeros(0, dtype=int)
+        self.executed = None
+        self.bare = None
+        self.previous = None
+        self.gate_marker = None
+        self.arrows = None
+        self.server.scene.set_up_direction("+z")
+
+    # -- model ----------------------------------------------------------------------------------
+
+    def ensure_model(self, model: mujoco.MjModel) -> bool:
+        """Build the mjviser scene for `model` unless it is already drawn; True when (re)built."""
+        if model is self._model:
+            return False
+        self.server.scene.reset()
+        self.server.scene.set_up_direction("+z")
+        self.mujoco = ViserMujocoScene(self.server, model, num_envs=1)
+        # Our overlays are in world coordinates: the scene must not follow a robot link.
+        self.mujoco.camera_tracking_enabled = False
+        self._model = model
+        # Bodies driven by mocap are drawn from mocap arrays, ordered by mocap id.
+        ids = np.flatnonzero(model.body_mocapid >= 0)
+        self._mocap_bodies = ids[np.argsort(model.body_mocapid[ids])]
+        self._set_camera(model)
+        self._add_overlays()
+        return True
+
+    def _set_camera(self, model: mujoco.MjModel) -> None:
+        center = np.asarray(model.stat.center, dtype=float)
+        extent = float(model.stat.extent)
+        # In front of the table (robot at -x looks towards +x in both of our benchmarks), raised.
+        position = center + extent * np.array([1.1, -0.55, 0.75])
+        self.server.initial_camera.position = tuple(position)
+        self.server.initial_camera.look_at = tuple(center)
+        for client in self.server.get_clients().values():
+            client.camera.position = tuple(position)
+            client.camera.look_at = tuple(center)
+
+    def _add_overlays(self) -> None:
+        scene = self.server.scene
+        empty = segments(np.zeros((1, 3)))
+        self.previous = scene.add_line_segments("/sct/previous_path", empty, PREVIOUS, thickness=0.004)
+        self.bare = scene.add_line_segments("/sct/bare_path", empty, BARE, thickness=0.004)
+        self.executed = scene.add_line_segments("/sct/executed_path", empty, EXECUTED, thickness=0.006)
+        self.gate_marker = scene.add_icosphere("/sct/gate_open", radius=0.015, color=GATE, visible=False)
+        self.gate_label = scene.add_label("/sct/gate_open/label", "gate opened", visible=False)
+        self.arrows = scene.add_arrows(
+            "/sct/actions",
+            np.zeros((2, 2, 3), np.float32),
+            np.array([POLICY_ARROW, LWME_ARROW], np.uint8),
+            shaft_radius=0.004,
+            head_radius=0.01,
+            head_length=0.02,
+            visible=False,
+        )
+        self.previous.visible = False
+
+    # -- per step -------------------------------------------------------------------------------
+
+    def update_bodies(self, body_xpos: np.ndarray, body_xquat: np.ndarray) -> None:
+        """Pose every body from a step record's (nbody, 3) positions and (nbody, 4) wxyz quats."""
+        assert self.mujoco is not None, "ensure_model() first"
+        xmat = vtf.SO3(np.asarray(body_xquat, dtype=np.float64)).as_matrix()
+        pos = np.asarray(body_xpos, dtype=np.float64)
+        self.mujoco.update_from_arrays(
+            pos[None],
+            xmat[None],
+            mocap_pos=pos[self._mocap_bodies][None],
+            mocap_quat=np.asarray(body_xquat, dtype=np.float64)[self._mocap_bodies][None],
+        )
+
+    def update_paths(self, executed: np.ndarray, bare: np.ndarray, perturbed: np.ndarray) -> None:
+        """Executed path (N, 3) coloured by `perturbed` (N,), and the bare counterfactual path."""
+        with self.server.atomic():
+            self.executed.points = segments(executed)
+            self.executed.colors = segment_colors(perturbed, len(executed))
+            self.bare.points = segments(bare)
+
+    def show_previous(self, path: np.ndarray | None) -> None:
+        """The path of the run before the last "Re-run", for comparison (None hides it)."""
+        if path is None or len(path) < 2:
+            self.previous.visible = False
+            return
+        self.previous.points = segments(path)
+        self.previous.visible = True
+
+    def mark_gate(self, position: np.ndarray | None, step: int = -1) -> None:
+        visible = position is not None
+        if visible:
+            self.gate_marker.position = tuple(np.asarray(position, dtype=float))
+            self.gate_label.text = f"gate opened (step {step})"
+        self.gate_marker.visible = visible
+        self.gate_label.visible = visible
+
+    def show_actions(self, eef_pos: np.ndarray, original: np.ndarray, mean: np.ndarray | None) -> None:
+        """Arrows from the gripper: the policy's translation and, when LWME ran, its mean a_mu."""
+        if mean is None:
+            self.arrows.visible = False
+            return
+        start = np.asarray(eef_pos, dtype=np.float32)
+        ends = [start + ARROW_METRES_PER_UNIT * np.asarray(a[:3], dtype=np.float32) for a in (original, mean)]
+        self.arrows.points = np.stack([np.stack([start, end]) for end in ends]).astype(np.float32)
+        self.arrows.visible = True
+
+    def clear_overlays(self) -> None:
+        self.update_paths(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, bool))
+        self.mark_gate(None)
+        self.arrows.visible = False

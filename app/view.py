@@ -1,0 +1,95 @@
+"""`AppView`: the page's `EpisodeObserver`. It turns each `StepRecord` into scene, gauge, image and
+plot updates, and nothing else (no physics, no policy)."""
+
+from __future__ import annotations
+
+import time
+
+import viser
+
+from app.history import History
+from app.layout import Page
+from app.scene import SceneView
+from sct_core.envs.base import Env
+from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
+
+# Plots resend whole series; at 20+ steps/s a few redraws a second read the same and cost less.
+PLOT_INTERVAL_S = 0.25
+
+
+def outcome_line(result: EpisodeResult) -> str:
+    stop = ""
+    if result.self_stopped:
+        stop = " (self-stopped" + (", before the goal held)" if result.early_stop else ")")
+    extra = f": {result.error}" if result.error else ""
+    return (
+        f"**{result.outcome.upper()}** after {result.steps} steps{stop}{extra}; "
+        f"gate {'opened' if result.gate_activated else 'stayed closed'}, "
+        f"{result.perturbed_steps} perturbed steps"
+    )
+
+
+class AppView:
+    """Created once per server; the session calls it (through the runner) under its lock."""
+
+    def __init__(self, server: viser.ViserServer, page: Page):
+        self.server = server
+        self.page = page
+        self.scene = SceneView(server)
+        self.history = History()
+        self.meta: EpisodeMeta | None = None
+        self.max_steps = 1
+        self.headline = "no episode yet"
+        self.last_result: EpisodeResult | None = None
+        self.steps_drawn = 0
+        self._last_plot = 0.0
+
+    # -- EpisodeObserver ------------------------------------------------------------------------
+
+    def on_episode_start(self, meta: EpisodeMeta, env: Env) -> None:
+        self.meta = meta
+        self.max_steps = int(meta.task.max_steps)
+        self.history = History()
+        self.last_result = None
+        if not self.scene.ensure_model(env.model):
+            self.scene.clear_overlays()
+        self.headline = f"{meta.suite} task {meta.task.task_id} · init {meta.init_state} · seed {meta.seed}"
+        self.page.title.content = (
+            f"**{meta.task.instruction}**  \n{self.headline} · {meta.protocol} · modules {meta.modules}"
+        )
+        self.page.outcome.content = ""
+        self.page.gauges.clear(self.headline)
+        self.page.plots.update(self.history)
+        images = {name: env.render(name) for name in env.camera_names[:1]}
+        self.page.images.set_camera(images)
+        self.page.images.set_matches(None)
+        self.scene.update_bodies(env.data.xpos, env.data.xquat)
+
+    def on_step(self, record: StepRecord) -> None:
+        self.history.add(record)
+        with self.server.atomic():
+            self.scene.update_bodies(record.body_xpos, record.body_xquat)
+            self.scene.update_paths(self.history.path(), self.history.bare_path(), self.history.perturbed)
+            self.scene.mark_gate(self.history.gate_open_pos, self.history.gate_open_step or 0)
+            self.scene.show_actions(
+                record.eef_pos, record.original_action, record.lwme.mean if record.lwme else None
+            )
+            self.page.gauges.update(record, self.max_steps, self.headline)
+            self.page.images.set_camera(record.images)
+            self.page.images.set_matches(record.termination)
+            now = time.perf_counter()
+            if now - self._last_plot >= PLOT_INTERVAL_S:
+                self.page.plots.update(self.history)
+                self._last_plot = now
+        self.steps_drawn += 1
+
+    def on_episode_end(self, result: EpisodeResult) -> None:
+        self.last_result = result
+        self.page.plots.update(self.history)
+        self.page.outcome.content = outcome_line(result)
+
+    # -- extras ---------------------------------------------------------------------------------
+
+    def show_previous_run(self) -> None:
+        """Keep this run's path on screen as the comparison for the next (re-)run."""
+        self.scene.show_previous(self.history.path() if len(self.history) else None)

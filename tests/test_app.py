@@ -1,0 +1,189 @@
+"""Logic tests of the viser app against a real `viser.ViserServer(port=0)` (no browser).
+
+Component tests draw records built from a small inline MuJoCo model; the session tests run the
+real embedded benchmark, scripted policy, SCT controller and runner.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import viser
+
+from app.gauges import BAD, GOOD, NEUTRAL, badges, gauge_rows, render_html
+from app.history import History
+from app.images import ImagesView, thumbnail
+from app.scene import EXECUTED, PERTURBED, SceneView, segment_colors, segments
+from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
+from sct_core.trajectory import TrajectoryScores
+
+XML = """<mujoco><worldbody>
+  <geom type="plane" size="1 1 .1"/>
+  <body name="cube" pos="0.1 0 0.05"><freejoint/><geom type="box" size=".03 .03 .03" rgba="1 0 0 1"/></body>
+  <body name="grip" mocap="true" pos="0 0 .3">
+    <geom type="sphere" size=".02" contype="0" conaffinity="0"/></body>
+</worldbody></mujoco>"""
+
+
+@pytest.fixture
+def server():
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield s
+    s.stop()
+
+
+@pytest.fixture
+def model_data():
+    m = mujoco.MjModel.from_xml_string(XML)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    return m, d
+
+
+def make_record(
+    d: mujoco.MjData,
+    step: int,
+    *,
+    scores=None,
+    gate=False,
+    perturbed=False,
+    lwme=None,
+    termination=None,
+    stop=False,
+    q=0.75,
+) -> StepRecord:
+    eef = np.array([0.01 * step, 0.0, 0.3])
+    return StepRecord(
+        episode_id="t",
+        step=step,
+        sim_time=0.05 * (step + 1),
+        original_action=np.full(7, 0.1 * (step % 3)),
+        final_action=np.full(7, 0.2 if perturbed else 0.1 * (step % 3)),
+        perturbed=perturbed,
+        scores=scores,
+        quality_threshold=q,
+        gate_open=gate,
+        lwme=lwme,
+        termination=termination,
+        stop=stop,
+        goal_holds=False,
+        eef_pos=eef,
+        eef_quat=np.array([1.0, 0, 0, 0]),
+        bare_eef_pos=eef - [0, 0.005 * step, 0],
+        gripper=1.0,
+        images={"agentview": np.zeros((8, 8, 3), np.uint8)},
+        body_xpos=d.xpos.copy(),
+        body_xquat=d.xquat.copy(),
+    )
+
+
+# -- pure helpers -----------------------------------------------------------------------------
+
+
+def test_segments_pair_consecutive_points():
+    p = np.arange(12, dtype=float).reshape(4, 3)
+    s = segments(p)
+    assert s.shape == (3, 2, 3)
+    np.testing.assert_array_equal(s[:, 0], p[:-1])
+    np.testing.assert_array_equal(s[:, 1], p[1:])
+    assert segments(np.zeros((1, 3))).shape == (1, 2, 3)  # viser needs one segment
+
+
+def test_segment_colors_mark_the_steps_that_were_perturbed():
+    flags = np.array([False, False, True, True, False])
+    c = segment_colors(flags, 5)
+    assert c.shape == (4, 2, 3)
+    # segment i ends at point i+1: perturbed iff flags[i+1]
+    assert [tuple(x) for x in c[:, 0]] == [EXECUTED, PERTURBED, PERTURBED, EXECUTED]
+
+
+def test_gauges_compare_each_score_with_its_threshold():
+    rec = make_record(
+        mujoco.MjData(mujoco.MjModel.from_xml_string(XML)),
+        9,
+        scores=TrajectoryScores(efficiency=0.9, stability=0.5, smoothness=0.75, quality=0.7167),
+        termination=TerminationDiagnostics(best_score=0.98, best_index=2, threshold=0.97),
+        lwme=LWMEDiagnostics(True, "", np.zeros(7), np.eye(7), 3.5, 0.8),
+        q=0.75,
+    )
+    rows = {g.label: g for g in gauge_rows(rec, max_steps=220)}
+    assert rows["efficiency"].color == GOOD and rows["stability"].color == BAD
+    assert rows["smoothness"].color == GOOD  # equal to the threshold is not below it
+    assert rows["quality"].color == BAD and rows["quality"].text == "0.717 / 0.75"
+    # S_max above tau means stop: shown on the red side
+    assert rows["termination S_max"].color == BAD and rows["termination S_max"].threshold == 0.97
+    assert rows["LWME n_eff"].value == 3.5 and rows["LWME n_eff"].color == NEUTRAL
+    assert rows["step"].text == "10 / 220" and math.isclose(rows["step"].fraction, 10 / 220)
+
+
+def test_gauges_before_the_window_is_full_show_unknowns():
+    rec = make_record(mujoco.MjData(mujoco.MjModel.from_xml_string(XML)), 0)
+    rows = {g.label: g for g in gauge_rows(rec, max_steps=100)}
+    assert math.isnan(rows["quality"].value) and rows["quality"].fraction == 0.0
+    assert rows["quality"].color == NEUTRAL and rows["termination S_max"].text == "— / τ —"
+    text = [t for t, _ in badges(rec)]
+    assert "gate closed" in text and "running" in text
+    html = render_html(gauge_rows(rec, 100), badges(rec), "a <b> headline")
+    assert "a &lt;b&gt; headline" in html  # escaped
+
+
+def test_history_series_have_gaps_where_nothing_was_computed(model_data):
+    _, d = model_data
+    h = History()
+    h.add(make_record(d, 0))
+    h.add(make_record(d, 1, scores=TrajectoryScores(0.1, 0.2, 0.3, 0.2), gate=True, perturbed=True))
+    s = h.score_series()
+    assert math.isnan(s["quality"][0]) and s["quality"][1] == 0.2
+    assert math.isnan(s["tau"][1])
+    assert h.gate_open_step == 1
+    np.testing.assert_allclose(h.gate_open_pos, [0.01, 0.0, 0.3])
+    original, final = h.action_series(0)
+    np.testing.assert_allclose(final, [0.0, 0.2])
+    with pytest.raises(ValueError, match="dim"):
+        h.action_series(7)
+
+
+def test_thumbnail_downscales_and_accepts_grayscale():
+    assert thumbnail(np.zeros((224, 224, 3), np.uint8)).shape == (112, 112, 3)
+    assert thumbnail(np.zeros((64, 64), np.uint8)).shape == (64, 64, 3)
+
+
+# -- drawing on a real server -----------------------------------------------------------------
+
+
+def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
+    m, d = model_data
+    view = SceneView(server)
+    assert view.ensure_model(m) and not view.ensure_model(m)
+    assert view.mujoco is not None and not view.mujoco.camera_tracking_enabled
+    path = np.array([[0, 0, 0.3], [0.1, 0, 0.3], [0.2, 0.1, 0.3]])
+    view.update_paths(path, path * 0.5, np.array([False, True, False]))
+    np.testing.assert_allclose(view.executed.points, segments(path))
+    assert tuple(view.executed.colors[0, 0]) == PERTURBED
+    view.mark_gate(path[1], step=1)
+    assert view.gate_marker.visible and view.gate_label.text == "gate opened (step 1)"
+    view.show_actions(path[-1], np.r_[1.0, 0, 0, 0, 0, 0, -1], np.r_[0, 1.0, 0, 0, 0, 0, -1])
+    assert view.arrows.visible
+    np.testing.assert_allclose(view.arrows.points[1, 1] - view.arrows.points[1, 0], [0, 0.12, 0], atol=1e-6)
+    view.show_actions(path[-1], np.zeros(7), None)
+    assert not view.arrows.visible
+    view.update_bodies(d.xpos, d.xquat)  # from record arrays, mocap body included
+    # a different model (another suite) rebuilds the scene
+    assert view.ensure_model(mujoco.MjModel.from_xml_string(XML))
+
+
+def test_images_show_top_matches_with_scores(server):
+    view = ImagesView(server)
+    top_images = tuple(np.full((224, 224, 3), v, np.uint8) for v in (10, 20, 30))
+    diag = TerminationDiagnostics(0.99, 4, 0.97, top=((4, 0.99), (1, 0.95), (7, 0.9)), top_images=top_images)
+    view.set_matches(diag)
+    assert view.matches[0].label == "#1 memory 4: S = 0.990 (above τ)"
+    assert view.matches[2].label == "#3 memory 7: S = 0.900 (below τ)"
+    assert view.matches[1].image.shape == (112, 112, 3) and view.matches[1].image[0, 0, 0] == 20
+    view.set_matches(None)
+    assert view.matches[0].label == "#1: module C off or too early"
+    view.set_camera({"agentview": np.full((224, 224, 3), 77, np.uint8)})
+    assert view.camera_image.image[0, 0, 0] == 77

@@ -1,0 +1,44 @@
+"""Entity paths and series names of a recording: the one layout the recorder writes, the
+blueprint shows and the reader parses."""
+
+from __future__ import annotations
+
+APP_ID = "vla-sct"
+STEP = "step"  # sequence timeline: control step index
+SIM_TIME = "sim_time"  # duration timeline: simulated seconds after the step
+
+ACTION_NAMES = ("dx", "dy", "dz", "drx", "dry", "drz", "gripper")
+
+META = "episode/meta"  # static JSON: task, suite, init state, seed, config, protocol, cameras
+OUTCOME = "episode/outcome"  # static JSON: the EpisodeResult, logged when the episode ends
+OVERVIEW = "episode/overview"  # static markdown for people: meta and outcome at a glance
+EVENTS = "events"  # TextLog: gate opened, perturbation applied, stop issued, goal reached, error
+
+CAMERA_ROOT = "camera"  # camera/{name}: JPEG images
+NEAREST_SUCCESS = "termination/nearest_success"  # JPEG of the best-matching success image
+
+WORLD = "world"
+PATH_EXECUTED = "world/paths/executed"  # one segment per step; the view accumulates them
+PATH_BARE = "world/paths/bare"  # counterfactual path of the bare policy's actions
+PATH_COLORS = {PATH_EXECUTED: (255, 140, 0), PATH_BARE: (40, 120, 255)}
+SCENE_ROOT = "world/scene"  # MuJoCo geometry (static) and body transforms (per step)
+
+# Per-step scalar entities -> the names of the series in each (one rr.Scalars batch per entity).
+ACTION_SERIES = {f"actions/{name}": ("original", "final") for name in ACTION_NAMES}
+SCORES_TRAJECTORY = "scores/trajectory"
+SCORES_QUALITY = "scores/quality"
+LWME = "lwme"
+TERMINATION = "termination/score"
+STATUS = "status"
+SERIES: dict[str, tuple[str, ...]] = {
+    **ACTION_SERIES,
+    SCORES_TRAJECTORY: ("efficiency", "stability", "smoothness"),
+    SCORES_QUALITY: ("quality", "threshold"),
+    LWME: ("n_eff", "support"),
+    TERMINATION: ("best_score", "tau"),
+    STATUS: ("gate_open", "perturbed", "stop", "goal_holds"),
+}
+
+
+def camera_entity(name: str) -> str:
+    return f"{CAMERA_ROOT}/{name}"

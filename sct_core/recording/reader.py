@@ -1,0 +1,196 @@
+"""Read a recorded episode back from its `.rrd` file without a viewer (`rerun.chunk.RrdReader`).
+
+Used by `vla-sct replay --summary` and by the tests that compare a file with the step records
+that produced it. A file whose episode was interrupted reads back up to its last flushed step.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+from rerun.chunk import RrdReader
+
+from sct_core.recording import entities as E
+
+
+@dataclass(frozen=True)
+class Event:
+    step: int
+    level: str
+    text: str
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One episode as read back. Per-step arrays are aligned with `steps` (NaN where an entity
+    logged nothing at that step)."""
+
+    path: Path
+    application_id: str
+    recording_id: str
+    meta: dict | None
+    outcome: dict | None  # None when the episode was interrupted before it ended
+    steps: np.ndarray  # (N,) int control steps present in the file
+    sim_time: np.ndarray  # (N,) seconds
+    series: dict[str, np.ndarray]  # "actions/dx/original", "scores/quality/threshold", ... -> (N,)
+    images: dict[str, dict[int, bytes]]  # image entity -> step -> JPEG bytes
+    paths: dict[str, np.ndarray]  # path entity -> (N, 3): the end point logged at each step
+    body_translations: dict[str, np.ndarray]  # body entity -> (N, 3)
+    body_quaternions: dict[str, np.ndarray]  # body entity -> (N, 4) wxyz
+    events: tuple[Event, ...]
+    components: dict[str, frozenset[str]]  # every entity -> the components logged to it
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.steps.size)
+
+    def camera_images(self, name: str) -> dict[int, bytes]:
+        return self.images.get(E.camera_entity(name), {})
+
+
+def decode_jpeg(data: bytes) -> np.ndarray:
+    """JPEG bytes -> uint8 RGB (H, W, 3)."""
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"not a decodable image ({len(data)} bytes)")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _cell(column: pa.Array, i: int) -> pa.Array | None:
+    """The component batch logged at row i (None if nothing was logged there)."""
+    batch = column[i]
+    if not batch.is_valid or len(batch.values) == 0:
+        return None
+    return batch.values
+
+
+Row = tuple[int, bytes, float, dict]  # step, row id (time-ordered), sim_time, component values
+
+
+def _latest_per_step(rows: list[Row]) -> dict[int, tuple[float, dict]]:
+    """One value set per step; where a step was logged twice, the later row wins per component."""
+    out: dict[int, tuple[float, dict]] = {}
+    for step, _, t, values in sorted(rows, key=lambda r: (r[0], r[1])):
+        out[step] = (t, {**out[step][1], **values} if step in out else values)
+    return out
+
+
+def _scan(path: Path):
+    """Static component values and per-entity temporal rows of the file's recording store."""
+    with warnings.catch_warnings():  # an interrupted file has no footer: expected, not news
+        warnings.filterwarnings("ignore", message=".*no footer.*")
+        reader = RrdReader(path)
+        entries = reader.recordings()
+        if not entries:
+            raise ValueError(f"{path} holds no recording")
+        chunks = list(reader.stream())
+    static: dict[tuple[str, str], object] = {}
+    temporal: dict[str, list[Row]] = defaultdict(list)
+    components: dict[str, set[str]] = defaultdict(set)
+    for chunk in chunks:
+        rb = chunk.to_record_batch()
+        entity = chunk.entity_path.lstrip("/")
+        names = [f.name for f in rb.schema if f.metadata and f.metadata.get(b"rerun:kind") == b"data"]
+        components[entity].update(names)
+        if chunk.is_static:
+            for name in names:
+                value = _cell(rb.column(name), rb.num_rows - 1)
+                if value is not None:
+                    static[(entity, name)] = value
+            continue
+        if E.STEP not in rb.schema.names:
+            continue
+        steps = rb.column(E.STEP).to_numpy()
+        times = rb.column(E.SIM_TIME).cast(pa.int64()).to_numpy() * 1e-9
+        row_ids = rb.column("rerun.controls.RowId").to_pylist()
+        columns = {name: rb.column(name) for name in names}
+        for i in range(rb.num_rows):
+            values = {n: v for n, c in columns.items() if (v := _cell(c, i)) is not None}
+            temporal[entity].append((int(steps[i]), row_ids[i], float(times[i]), values))
+    return entries[0], static, temporal, components
+
+
+def _json_doc(static: dict, entity: str) -> dict | None:
+    batch = static.get((entity, "TextDocument:text"))
+    return None if batch is None else json.loads(batch[0].as_py())
+
+
+def _batch(values: pa.Array) -> np.ndarray:
+    """A whole batch (e.g. the k scalars of one `rr.Scalars`) as floats."""
+    return values.to_numpy(zero_copy_only=False).astype(np.float64)
+
+
+def _first(values: pa.Array) -> np.ndarray:
+    """The single instance of a batch of one (a translation, a quaternion)."""
+    return np.asarray(values[0].as_py(), dtype=np.float64)
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Parse one episode file written by `EpisodeRecorder`."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"recording file not found: {path}")
+    entry, static, rows, components = _scan(path)
+    temporal = {e: _latest_per_step(r) for e, r in rows.items()}
+    status = temporal.get(E.STATUS, {})
+    steps = np.array(sorted(status), dtype=np.int64)
+    sim_time = np.array([status[s][0] for s in steps], dtype=np.float64)
+    index = {int(s): i for i, s in enumerate(steps)}
+
+    def aligned(entity: str, component: str, width: int, convert=_first) -> np.ndarray:
+        out = np.full((len(steps), width), np.nan)
+        for step, (_, values) in temporal.get(entity, {}).items():
+            if step in index and component in values:
+                out[index[step]] = convert(values[component])
+        return out
+
+    series = {}
+    for entity, names in E.SERIES.items():
+        table = aligned(entity, "Scalars:scalars", len(names), _batch)
+        series.update({f"{entity}/{name}": table[:, k] for k, name in enumerate(names)})
+    images = {
+        entity: {
+            step: values["EncodedImage:blob"][0].values.to_numpy(zero_copy_only=False).tobytes()
+            for step, (_, values) in rows.items()
+            if "EncodedImage:blob" in values
+        }
+        for entity, rows in temporal.items()
+        if "EncodedImage:blob" in components[entity]
+    }
+    paths = {
+        entity: aligned(entity, "LineStrips3D:strips", 3, lambda v: np.asarray(v[0].as_py()[-1]))
+        for entity in E.PATH_COLORS
+    }
+    body_root = f"{E.SCENE_ROOT}/bodies/"
+    bodies = [e for e in temporal if e.startswith(body_root)]
+    translations = {e: aligned(e, "Transform3D:translation", 3) for e in bodies}
+    quaternions = {
+        e: aligned(e, "Transform3D:quaternion", 4, lambda v: np.roll(_first(v), 1)) for e in bodies
+    }  # stored xyzw, returned wxyz like MuJoCo
+    events = tuple(
+        Event(step, str(values["TextLog:level"][0].as_py()), str(values["TextLog:text"][0].as_py()))
+        for step, _, _, values in sorted(rows.get(E.EVENTS, []), key=lambda r: (r[0], r[1]))
+    )
+    return Recording(
+        path=path,
+        application_id=entry.application_id,
+        recording_id=entry.recording_id,
+        meta=_json_doc(static, E.META),
+        outcome=_json_doc(static, E.OUTCOME),
+        steps=steps,
+        sim_time=sim_time,
+        series=series,
+        images=images,
+        paths=paths,
+        body_translations=translations,
+        body_quaternions=quaternions,
+        events=events,
+        components={e: frozenset(c) for e, c in components.items()},
+    )

@@ -1,0 +1,232 @@
+"""`EpisodeRecorder`: an `EpisodeObserver` that writes one Rerun `.rrd` file per episode.
+
+While an episode runs, the file is written in place and flushed every `flush_every` steps, so a
+run that is interrupted (exception, Ctrl-C, even `kill -9`) leaves a file that reads back up to
+the last flushed step. Each flush writes one small chunk per entity, so when the episode ends
+the file is compacted (chunks merged, default blueprint added) into a temporary file that then
+replaces it atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import json
+import os
+import re
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
+
+import rerun as rr
+from rerun.chunk import OptimizationProfile, RrdReader
+
+from sct_core.recording import entities as E
+from sct_core.recording.blueprint import default_blueprint
+from sct_core.recording.scene import SceneLogger
+from sct_core.recording.step_log import StepLogger
+from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
+
+if TYPE_CHECKING:
+    from sct_core.envs.base import Env
+
+RECORD_MODES = ("all", "failures", "none")
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """Where and what to record.
+
+    directory: folder for the `.rrd` files (created when needed).
+    mode: `all` keeps every episode, `failures` deletes a successful episode's file at its end,
+        `none` records nothing.
+    jpeg_quality: JPEG quality (1-100) of camera and success-memory images.
+    flush_every: write buffered steps to disk every this many steps; a hard kill loses at most
+        the steps since the last flush (1 = none), at the cost of speed while the episode runs.
+    scene: log the MuJoCo geometry and per-step body transforms.
+    max_texture: textures are shrunk to at most this many pixels per side in the recording.
+    """
+
+    directory: Path = Path("recordings")
+    mode: Literal["all", "failures", "none"] = "all"
+    jpeg_quality: int = 85
+    flush_every: int = 1
+    scene: bool = True
+    max_texture: int = 256
+
+    def __post_init__(self) -> None:
+        if self.mode not in RECORD_MODES:
+            raise ValueError(f"mode must be one of {', '.join(RECORD_MODES)}, got {self.mode!r}")
+        if not 1 <= int(self.jpeg_quality) <= 100:
+            raise ValueError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
+        if int(self.flush_every) < 1:
+            raise ValueError(f"flush_every must be >= 1 step, got {self.flush_every}")
+        if int(self.max_texture) < 1:
+            raise ValueError(f"max_texture must be >= 1 pixel, got {self.max_texture}")
+        object.__setattr__(self, "directory", Path(self.directory))
+
+
+def recording_filename(meta: EpisodeMeta, now: dt.datetime | None = None) -> str:
+    """`20261213-043805_spatial_t03_i007_1a2b3c4d.rrd`: sortable by time, readable, and unique
+    (the random suffix keeps two runs started in the same second apart)."""
+    stamp = (now or dt.datetime.now()).strftime("%Y%m%d-%H%M%S")
+    suite = re.sub(r"[^A-Za-z0-9]+", "-", meta.suite).strip("-") or "suite"
+    return f"{stamp}_{suite}_t{meta.task.task_id:02d}_i{meta.init_state:03d}_{uuid.uuid4().hex[:8]}.rrd"
+
+
+def _json(obj: object) -> str:
+    def default(o: object) -> object:
+        if hasattr(o, "tolist"):  # numpy arrays and scalars
+            return o.tolist()
+        if isinstance(o, Path):
+            return str(o)
+        return repr(o)
+
+    return json.dumps(obj, indent=2, sort_keys=True, default=default)
+
+
+def meta_dict(meta: EpisodeMeta, camera_names: tuple[str, ...]) -> dict:
+    d = dataclasses.asdict(meta)
+    d["cameras"] = list(camera_names)
+    return d
+
+
+def overview_markdown(meta: dict, outcome: dict | None) -> str:
+    task = meta["task"]
+    lines = [
+        f"## {task['name']}",
+        f"*{task['instruction']}*",
+        "",
+        f"- env / suite: {meta['env']} / {meta['suite']}, task {task['task_id']}",
+        f"- init state {meta['init_state']}, seed {meta['seed']}",
+        f"- protocol {meta['protocol']}, modules {meta['modules']}",
+    ]
+    if outcome is None:
+        lines.append("- outcome: (episode still running or interrupted)")
+    else:
+        lines.append(
+            f"- outcome: **{outcome['outcome']}** after {outcome['steps']} steps"
+            f" (self-stopped: {outcome['self_stopped']}, early stop: {outcome['early_stop']},"
+            f" perturbed steps: {outcome['perturbed_steps']})"
+        )
+        if outcome.get("error"):
+            lines.append(f"- error: `{outcome['error']}`")
+    return "\n".join(lines)
+
+
+class EpisodeRecorder:
+    """Writes one `.rrd` per episode. `path` is the current (or last kept) file, None when the
+    last episode's file was removed (mode `failures` after a success) or nothing is recorded."""
+
+    def __init__(self, config: RecorderConfig | None = None, **overrides) -> None:
+        self.config = dataclasses.replace(config or RecorderConfig(), **overrides)
+        self.path: Path | None = None
+        self._rec: rr.RecordingStream | None = None
+        self._steps: StepLogger | None = None
+        self._scene: SceneLogger | None = None
+        self._meta: dict = {}
+        self._since_flush = 0
+
+    @property
+    def recording(self) -> bool:
+        return self._rec is not None
+
+    def on_episode_start(self, meta: EpisodeMeta, env: Env) -> None:
+        if self._rec is not None:
+            self._close()  # the previous episode never ended: keep what it wrote
+        self.path = None
+        if self.config.mode == "none":
+            return
+        directory = self.config.directory
+        directory.mkdir(parents=True, exist_ok=True)
+        self.path = directory / recording_filename(meta)
+        cameras = tuple(env.camera_names)
+        self._meta = meta_dict(meta, cameras)
+        rec = rr.RecordingStream(
+            E.APP_ID, recording_id=meta.episode_id, batcher_config=rr.ChunkBatcherConfig.NEVER()
+        )
+        rec.set_log_time_enabled(False)  # the step and sim_time timelines say when
+        rec.save(self.path, default_blueprint=default_blueprint(cameras))
+        rec.send_recording_name(f"{meta.suite} task {meta.task.task_id} init {meta.init_state}")
+        rec.set_time(E.STEP, sequence=0)
+        rec.set_time(E.SIM_TIME, duration=0.0)
+        rec.log(E.META, rr.TextDocument(_json(self._meta), media_type=rr.MediaType.TEXT), static=True)
+        rec.log(
+            E.OVERVIEW,
+            rr.TextDocument(overview_markdown(self._meta, None), media_type="text/markdown"),
+            static=True,
+        )
+        self._steps = StepLogger(rec, self.config.jpeg_quality)
+        self._steps.log_series_names()
+        self._scene = None
+        if self.config.scene:
+            self._scene = SceneLogger(env.model, E.SCENE_ROOT, self.config.max_texture)
+            self._scene.log_geometry(rec)
+        rec.flush()
+        self._rec = rec
+        self._since_flush = 0
+
+    def on_step(self, record: StepRecord) -> None:
+        if self._rec is None:
+            return
+        self._steps.log(record)
+        if self._scene is not None:
+            self._scene.log_poses(self._rec, record.body_xpos, record.body_xquat)
+        self._since_flush += 1
+        if self._since_flush >= self.config.flush_every:
+            self._rec.flush()
+            self._since_flush = 0
+
+    def on_episode_end(self, result: EpisodeResult) -> None:
+        if self._rec is None:
+            return
+        rec = self._rec
+        outcome = dataclasses.asdict(result)
+        rec.log(E.OUTCOME, rr.TextDocument(_json(outcome), media_type=rr.MediaType.TEXT), static=True)
+        rec.log(
+            E.OVERVIEW,
+            rr.TextDocument(overview_markdown(self._meta, outcome), media_type="text/markdown"),
+            static=True,
+        )
+        level = rr.TextLogLevel.ERROR if result.outcome == "error" else rr.TextLogLevel.INFO
+        detail = f": {result.error}" if result.error else ""
+        rec.log(E.EVENTS, rr.TextLog(f"episode ended: {result.outcome}{detail}", level=level))
+        path = self.path
+        self._close()
+        if self.config.mode == "failures" and result.outcome == "success":
+            path.unlink(missing_ok=True)
+            self.path = None
+            return
+        compact(path, self._meta["cameras"])
+
+    def close(self) -> None:
+        """Stop recording the current episode (keeping what was written)."""
+        self._close()
+
+    def _close(self) -> None:
+        if self._rec is not None:
+            self._rec.flush()
+            self._rec.disconnect()
+        self._rec = None
+        self._steps = None
+        self._scene = None
+
+
+def compact(path: Path, camera_names: list[str] | tuple[str, ...]) -> None:
+    """Merge the many small per-flush chunks of `path` into large ones and add the default
+    blueprint; written to a temporary file that atomically replaces `path`."""
+    path = Path(path)
+    reader = RrdReader(path)
+    (entry,) = reader.recordings()
+    store = reader.stream().collect(optimize=OptimizationProfile.LIVE)
+    tmp = path.with_name(f".{path.name}.tmp")
+    rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
+    try:
+        rec.save(tmp, default_blueprint=default_blueprint(tuple(camera_names)))
+        rec.send_chunks(store)
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

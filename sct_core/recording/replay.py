@@ -1,0 +1,100 @@
+"""`vla-sct replay FILE [--summary]`: open a recorded episode in the Rerun viewer that ships
+with rerun-sdk, or print what the file holds (metadata, outcome, key events) without a viewer."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tyro
+
+from sct_core.recording.reader import Recording, read_recording
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Open or summarise one recorded episode."""
+
+    file: tyro.conf.Positional[Path]
+    """the `.rrd` file written by the recorder (see `recordings/`)"""
+    summary: bool = False
+    """print metadata, outcome and key events read back from the file; no viewer"""
+    dry_run: bool = False
+    """print the viewer command instead of running it"""
+
+    def __post_init__(self) -> None:
+        path = Path(self.file)
+        if path.suffix != ".rrd":
+            raise ValueError(f"file must be a .rrd recording, got {str(path)!r}")
+        if not path.is_file():
+            raise ValueError(f"file does not exist: {str(path)!r}")
+
+
+def viewer_command(path: Path) -> list[str]:
+    """The viewer that ships with rerun-sdk: the `rerun` script next to this Python, else
+    `python -m rerun`."""
+    script = Path(sys.executable).with_name("rerun")
+    launcher = [str(script)] if script.is_file() else [sys.executable, "-m", "rerun"]
+    return [*launcher, str(path)]
+
+
+def _fmt(x: float) -> str:
+    return "-" if np.isnan(x) else f"{x:.3f}"
+
+
+def summarize(rec: Recording) -> str:
+    """Human-readable summary of one recording."""
+    lines = [f"recording {rec.path}", f"  recording id  {rec.recording_id}"]
+    meta = rec.meta or {}
+    if meta:
+        task = meta["task"]
+        lines += [
+            f"  task          {meta['suite']} #{task['task_id']} {task['name']}: {task['instruction']}",
+            f"  env           {meta['env']}, init state {meta['init_state']}, seed {meta['seed']}",
+            f"  protocol      {meta['protocol']}, modules {meta['modules']}",
+            f"  cameras       {', '.join(meta.get('cameras', [])) or '-'}",
+        ]
+        if meta.get("config"):
+            cfg = ", ".join(f"{k}={v}" for k, v in sorted(meta["config"].items()))
+            lines.append(f"  config        {cfg}")
+    span = f"{rec.num_steps} steps"
+    if rec.num_steps:
+        span += f" (step {rec.steps[0]}..{rec.steps[-1]}, sim time {rec.sim_time[-1]:.2f} s)"
+    lines.append(f"  logged        {span}")
+    out = rec.outcome
+    if out is None:
+        lines.append("  outcome       none: the episode was interrupted before it ended")
+    else:
+        lines.append(
+            f"  outcome       {out['outcome']} after {out['steps']} steps;"
+            f" self-stopped {out['self_stopped']}, early stop {out['early_stop']},"
+            f" gate activated {out['gate_activated']},"
+            f" perturbed steps {out['perturbed_steps']}, wall time {out['wall_time_s']:.1f} s"
+        )
+        if out.get("error"):
+            lines.append(f"  error         {out['error']}")
+    if rec.num_steps:
+        last = {name: _fmt(values[-1]) for name, values in rec.series.items()}
+        lines.append(
+            f"  last step     quality {last['scores/quality/quality']}"
+            f" (threshold {last['scores/quality/threshold']}),"
+            f" termination best {last['termination/score/best_score']} (tau {last['termination/score/tau']})"
+        )
+    lines.append(f"  events        {len(rec.events)}")
+    lines += [f"    step {e.step:>4}  {e.level:<5}  {e.text}" for e in rec.events]
+    return "\n".join(lines)
+
+
+def main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(ReplayConfig, args=argv, prog=prog)  # a bad FILE exits 2 with the reason
+    if cfg.summary:
+        print(summarize(read_recording(cfg.file)))
+        return 0
+    cmd = viewer_command(Path(cfg.file))
+    if cfg.dry_run:
+        print(" ".join(cmd))
+        return 0
+    return subprocess.call(cmd)

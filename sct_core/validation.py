@@ -20,7 +20,8 @@ def as_array(value, name: str, shape: tuple[int | None, ...], dtype=np.float64) 
         arr = np.asarray(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}: {exc}") from None
-    expected = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+    dims = ["N" if s is None else str(s) for s in shape]
+    expected = f"({dims[0]},)" if len(dims) == 1 else "(" + ", ".join(dims) + ")"
     if arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape, strict=True)):
         raise ValueError(f"{name} must have shape {expected}, got {arr.shape}")
     if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):

@@ -1,0 +1,213 @@
+"""OpenVLA run in-process: a local checkpoint folder behind the `Policy` protocol.
+
+Loading follows OpenVLA's own recipe (`trust_remote_code=True`, bf16 on a GPU) with two changes for
+transformers 5.x, where `AutoModelForVision2Seq` is gone: the model class is resolved from the
+checkpoint's `auto_map` with `get_class_from_dynamic_module`, and the image transform is applied
+from `preprocessor_config.json` (see `openvla_checkpoint`). Only local files are read, so
+`HF_HUB_OFFLINE=1` holds by construction. OpenVLA's own remote code targets transformers 4.40; if it
+does not run in this environment, serve the model with OpenVLA's `vla-scripts/deploy.py` in its own
+environment and use `RemotePolicy` (docs/own-vla.md).
+
+Per step (as `run_libero_eval.py` + `get_vla_action`): JPEG round trip, lanczos resize to 224,
+optional 0.9-area centre crop, the OpenVLA prompt, `predict_action(..., unnorm_key=...,
+do_sample=False)`, then LIBERO's gripper convention. `features(obs)` is the mean over patches of
+the vision backbone's output, captured during `act` so it costs nothing extra.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sct_core.envs.base import Observation, TaskSpec
+from sct_core.policies.openvla_checkpoint import (
+    CheckpointError,
+    PrismaticTransform,
+    inspect_checkpoint,
+    resolve_unnorm_key,
+)
+from sct_core.policies.openvla_conventions import (
+    check_action,
+    check_image,
+    gripper_to_env,
+    openvla_prompt,
+    preprocess_image,
+)
+
+DEVICES = ("auto", "cpu", "cuda")
+DTYPES = ("auto", "float32", "bfloat16", "float16")
+
+
+@dataclass(frozen=True)
+class OpenVLAPolicyConfig:
+    checkpoint_dir: str  # local folder of an OpenVLA(-shaped) checkpoint
+    unnorm_key: str | None = None  # dataset statistics key, e.g. "libero_spatial"; None if only one
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    dtype: str = "auto"  # auto (bf16 on GPU, float32 on CPU) | float32 | bfloat16 | float16
+    center_crop: bool = False  # OpenVLA's 0.9-area centre crop (for checkpoints trained with it)
+    camera: str = "agentview"  # which Observation image the model sees
+
+    def __post_init__(self):
+        if not isinstance(self.checkpoint_dir, (str, Path)) or not str(self.checkpoint_dir):
+            raise ValueError(f"checkpoint_dir must be a folder path, got {self.checkpoint_dir!r}")
+        if self.device not in DEVICES and not str(self.device).startswith("cuda:"):
+            raise ValueError(f"device must be one of {', '.join(DEVICES)} or cuda:N, got {self.device!r}")
+        if self.dtype not in DTYPES:
+            raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.unnorm_key is not None and not isinstance(self.unnorm_key, str):
+            raise ValueError(f"unnorm_key must be a string or None, got {self.unnorm_key!r}")
+
+
+def _pick_device(requested: str):
+    import torch
+
+    if requested == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if requested.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise RuntimeError(
+                f"device={requested!r} was requested but torch sees no CUDA GPU (torch {torch.__version__}, "
+                f"built for CUDA {torch.version.cuda}); use device='cpu' or 'auto'"
+            )
+        index = int(requested.split(":", 1)[1]) if ":" in requested else 0
+        if index >= torch.cuda.device_count():
+            raise RuntimeError(f"device={requested!r}: only {torch.cuda.device_count()} CUDA device(s) exist")
+    return torch.device(requested)
+
+
+def _pick_dtype(requested: str, device):
+    import torch
+
+    if requested == "auto":
+        return torch.bfloat16 if device.type == "cuda" else torch.float32
+    return getattr(torch, requested)
+
+
+class OpenVLAPolicy:
+    """OpenVLA (or any checkpoint with its `predict_action` interface) as a `Policy`."""
+
+    name = "openvla"
+
+    def __init__(
+        self,
+        checkpoint_dir: str | Path,
+        unnorm_key: str | None = None,
+        device: str = "auto",
+        dtype: str = "auto",
+        center_crop: bool = False,
+        camera: str = "agentview",
+    ):
+        self.config = OpenVLAPolicyConfig(str(checkpoint_dir), unnorm_key, device, dtype, center_crop, camera)
+        info = inspect_checkpoint(self.config.checkpoint_dir)  # file checks before any heavy import
+        self.norm_stats = info.norm_stats
+        self.unnorm_key = resolve_unnorm_key(info.norm_stats, unnorm_key)
+        self.transform = PrismaticTransform.from_preprocessor(info.preprocessor)
+        self.device = _pick_device(self.config.device)
+        self.dtype = _pick_dtype(self.config.dtype, self.device)
+        self.model, self.tokenizer = _load(info, self.device, self.dtype)
+        self._patches = None  # last vision-backbone output, set by a forward hook
+        self._feature_cache: tuple[tuple[int, int], np.ndarray] | None = None
+        backbone = getattr(self.model, "vision_backbone", None)
+        if backbone is not None:
+            backbone.register_forward_hook(self._capture_patches)
+        self._backbone = backbone
+
+    # --- Policy protocol ---------------------------------------------------------------------
+    def reset(self, task: TaskSpec, seed: int) -> None:
+        # OpenVLA is stateless between steps and decodes greedily: nothing to reset but the cache
+        self._feature_cache = None
+
+    def act(self, obs: Observation) -> np.ndarray:
+        image = preprocess_image(self._camera_image(obs), crop=self.config.center_crop)
+        raw = self.predict_raw(image, obs.instruction)
+        if self._patches is not None:
+            self._feature_cache = (self._obs_key(obs), self._pool(self._patches))
+        return gripper_to_env(raw)
+
+    def features(self, obs: Observation) -> np.ndarray:
+        """Mean-pooled vision-backbone patch features (F,) of the preprocessed camera image."""
+        key = self._obs_key(obs)
+        if self._feature_cache is None or self._feature_cache[0] != key:
+            image = preprocess_image(self._camera_image(obs), crop=self.config.center_crop)
+            self._feature_cache = (key, self._image_features(image))
+        return self._feature_cache[1]
+
+    @property
+    def feature_dim(self) -> int:
+        """Size F of `features(obs)` (read by `sct_core.features.PolicyFeatures`)."""
+        embed_dim = getattr(self._backbone, "embed_dim", None)
+        return (
+            int(embed_dim) if embed_dim else self._image_features(np.zeros((224, 224, 3), np.uint8)).shape[0]
+        )
+
+    # --- the model call, shared with `vla-sct serve-policy` -----------------------------------
+    def predict_raw(self, image: np.ndarray, instruction: str, unnorm_key: str | None = None) -> np.ndarray:
+        """`predict_action` on an already preprocessed image: OpenVLA's raw (7,) action, gripper in
+        the dataset convention (what OpenVLA's deploy.py server answers)."""
+        import torch
+
+        key = self.unnorm_key if unnorm_key is None else resolve_unnorm_key(self.norm_stats, unnorm_key)
+        tokens = self.tokenizer(openvla_prompt(instruction), return_tensors="pt")
+        with torch.inference_mode():
+            raw = self.model.predict_action(
+                input_ids=tokens["input_ids"].to(self.device),
+                attention_mask=tokens["attention_mask"].to(self.device),
+                pixel_values=self._pixel_values(check_image(image)),
+                unnorm_key=key,
+                do_sample=False,
+            )
+        return check_action(raw, "predict_action output")
+
+    # --- helpers ------------------------------------------------------------------------------
+    def _pixel_values(self, image: np.ndarray):
+        import torch
+
+        return torch.from_numpy(self.transform(image))[None].to(self.device, self.dtype)
+
+    def _camera_image(self, obs: Observation) -> np.ndarray:
+        if self.config.camera not in obs.images:
+            raise ValueError(f"observation has no {self.config.camera!r} image (has {sorted(obs.images)})")
+        return obs.images[self.config.camera]
+
+    def _image_features(self, image: np.ndarray) -> np.ndarray:
+        if self._backbone is None:
+            raise AttributeError(f"{type(self.model).__name__} has no vision_backbone to take features from")
+        import torch
+
+        with torch.inference_mode():
+            return self._pool(self._backbone(self._pixel_values(image)))
+
+    def _capture_patches(self, module, inputs, output) -> None:
+        self._patches = output
+
+    @staticmethod
+    def _pool(patches) -> np.ndarray:
+        return patches.float().mean(dim=1)[0].cpu().numpy().astype(np.float64)
+
+    @staticmethod
+    def _obs_key(obs: Observation) -> tuple[int, int]:
+        return (id(obs), obs.step)
+
+
+def _load(info, device, dtype):
+    """Resolve the remote-code model class from `auto_map` and load model + tokenizer from disk."""
+    import transformers
+    from transformers import AutoTokenizer
+    from transformers.dynamic_module_utils import get_class_from_dynamic_module
+
+    path = str(info.path)
+    model_cls = get_class_from_dynamic_module(info.model_ref, path, local_files_only=True)
+    if not hasattr(model_cls, "predict_action"):
+        raise CheckpointError(
+            f"{model_cls.__name__} (from {info.model_ref}) has no predict_action: not OpenVLA-like"
+        )
+    # transformers renamed `torch_dtype` to `dtype` in 4.56
+    major, minor = (int(p) for p in transformers.__version__.split(".")[:2])
+    dtype_kw = {"dtype": dtype} if (major, minor) >= (4, 56) else {"torch_dtype": dtype}
+    model = model_cls.from_pretrained(path, trust_remote_code=True, local_files_only=True, **dtype_kw)
+    model.norm_stats = info.norm_stats  # dataset_statistics.json wins, as in OpenVLA's eval
+    model = model.to(device).eval()
+    tokenizer = AutoTokenizer.from_pretrained(path, trust_remote_code=True, local_files_only=True)
+    return model, tokenizer

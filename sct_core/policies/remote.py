@@ -1,0 +1,160 @@
+"""A `Policy` that asks a server speaking OpenVLA's `POST /act` protocol (`openvla_protocol`).
+
+Works with OpenVLA's own `vla-scripts/deploy.py` and with `vla-sct serve-policy`. The client does
+OpenVLA's preprocessing (JPEG round trip, resize to 224, optional centre crop) because the server
+does none, and maps the answer's gripper to LIBERO's convention. Transport failures and 502/503/504
+answers are retried a bounded number of times with exponential backoff; an `"error"` answer, a 4xx,
+a wrong shape or a NaN raise `RemotePolicyError` at once (the runner ends the episode as "error").
+
+Privileged state (vla-sct extension) is sent only when the server asks for it: `send_state=None`
+probes `GET /health` once per client (OpenVLA's server has none, so nothing extra is sent to it).
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from dataclasses import dataclass
+from urllib.parse import urlsplit
+
+import httpx
+import json_numpy
+import numpy as np
+
+from sct_core.envs.base import ActionSpec, Observation, TaskSpec
+from sct_core.policies.openvla_conventions import check_action, gripper_to_env, preprocess_image
+from sct_core.policies.openvla_protocol import encode_request, episode_payload, state_payload
+
+RETRY_STATUS = (502, 503, 504)
+
+
+class RemotePolicyError(RuntimeError):
+    """The server could not be reached or gave an unusable answer."""
+
+
+@dataclass(frozen=True)
+class RemotePolicyConfig:
+    url: str  # server base URL or its /act endpoint, e.g. http://127.0.0.1:8000
+    unnorm_key: str | None = None  # dataset statistics key sent with each request
+    timeout_s: float = 30.0  # per attempt (connect + answer); a 7B model answers in ~0.2 s on a GPU
+    retries: int = 2  # extra attempts after a transport failure or a 502/503/504
+    backoff_s: float = 0.5  # wait before retry k is backoff_s * 2**k
+    center_crop: bool = False  # OpenVLA's 0.9-area centre crop, for checkpoints trained with it
+    camera: str = "agentview"
+    send_state: bool | None = None  # send the privileged-state extension; None: ask GET /health
+    openvla_gripper: bool = True  # the answer uses OpenVLA's gripper convention (deploy.py does)
+
+    def __post_init__(self):
+        parts = urlsplit(self.url) if isinstance(self.url, str) else None
+        if parts is None or parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"url must look like http://HOST:PORT[/act], got {self.url!r}")
+        if not (isinstance(self.timeout_s, (int, float)) and self.timeout_s > 0):
+            raise ValueError(f"timeout_s must be a positive number of seconds, got {self.timeout_s!r}")
+        if not (isinstance(self.retries, int) and 0 <= self.retries <= 10):
+            raise ValueError(f"retries must be an integer in [0, 10], got {self.retries!r}")
+        if not (isinstance(self.backoff_s, (int, float)) and self.backoff_s >= 0):
+            raise ValueError(f"backoff_s must be >= 0, got {self.backoff_s!r}")
+
+    @property
+    def act_url(self) -> str:
+        base = self.url.rstrip("/")
+        return base if base.endswith("/act") else base + "/act"
+
+    @property
+    def health_url(self) -> str:
+        return self.act_url[: -len("/act")] + "/health"
+
+
+class RemotePolicy:
+    name = "remote"
+
+    def __init__(self, url: str, action_spec: ActionSpec | None = None, **kwargs):
+        self.config = RemotePolicyConfig(url, **kwargs)
+        self.action_spec = action_spec
+        self._client = httpx.Client(timeout=self.config.timeout_s)
+        self._send_state = self.config.send_state
+        self._episode: dict | None = None
+
+    def reset(self, task: TaskSpec, seed: int) -> None:
+        if self._send_state is None:
+            self._send_state = self._server_needs_state()
+        self._episode = episode_payload(uuid.uuid4().hex, task, seed, self.action_spec)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        if self.config.camera not in obs.images:
+            raise ValueError(f"observation has no {self.config.camera!r} image (has {sorted(obs.images)})")
+        image = preprocess_image(obs.images[self.config.camera], crop=self.config.center_crop)
+        stateful = bool(self._send_state)
+        if stateful and self._episode is None:
+            raise RemotePolicyError("call reset(task, seed) before act(): the server needs the episode")
+        body = encode_request(
+            image,
+            obs.instruction,
+            self.config.unnorm_key,
+            episode=self._episode if stateful else None,
+            state=state_payload(obs) if stateful else None,
+        )
+        raw = self._parse(self._post(body))
+        return gripper_to_env(raw) if self.config.openvla_gripper else raw
+
+    def close(self) -> None:
+        self._client.close()
+
+    # --- transport ----------------------------------------------------------------------------
+    def _post(self, body: bytes) -> httpx.Response:
+        url, attempts, started = self.config.act_url, self.config.retries + 1, time.monotonic()
+        last = ""
+        for attempt in range(attempts):
+            if attempt:
+                time.sleep(self.config.backoff_s * 2 ** (attempt - 1))
+            try:
+                response = self._client.post(url, content=body, headers={"content-type": "application/json"})
+            except httpx.TimeoutException:
+                last = f"no answer within timeout_s={self.config.timeout_s}"
+                continue
+            except httpx.TransportError as exc:
+                last = f"{type(exc).__name__}: {exc}"
+                continue
+            if response.status_code in RETRY_STATUS:
+                last = f"HTTP {response.status_code}"
+                continue
+            if response.status_code >= 400:
+                raise RemotePolicyError(
+                    f"POST {url} answered HTTP {response.status_code}: {_detail(response)}"
+                )
+            return response
+        elapsed = time.monotonic() - started
+        raise RemotePolicyError(f"POST {url} failed {attempts} time(s) in {elapsed:.1f} s; last: {last}")
+
+    def _parse(self, response: httpx.Response) -> np.ndarray:
+        try:
+            answer = json_numpy.loads(response.text)
+        except Exception as exc:
+            raise RemotePolicyError(f"server answer is not json_numpy JSON: {response.text[:200]!r}") from exc
+        if isinstance(answer, str):
+            raise RemotePolicyError(
+                f"server answered {answer!r} (OpenVLA's deploy.py does so when inference fails)"
+            )
+        try:
+            return check_action(answer, "server action")
+        except ValueError as exc:
+            raise RemotePolicyError(str(exc)) from exc
+
+    def _server_needs_state(self) -> bool | None:
+        """True/False from the server's answer; None (ask again next reset) if it is unreachable."""
+        try:
+            response = self._client.get(self.config.health_url, timeout=min(self.config.timeout_s, 5.0))
+        except httpx.HTTPError:
+            return None  # a dead server fails loudly in act()
+        try:  # OpenVLA's deploy.py has no /health (404): it needs nothing but image + instruction
+            return response.status_code == 200 and bool(response.json().get("needs_state", False))
+        except (ValueError, AttributeError):
+            return False
+
+
+def _detail(response: httpx.Response) -> str:
+    try:
+        detail = response.json().get("detail", response.text)
+    except (ValueError, AttributeError):
+        detail = response.text
+    return str(detail)[:500]

@@ -1,0 +1,231 @@
+"""`vla-sct serve-policy`: serve one of our policies over OpenVLA's `POST /act` protocol.
+
+Same wire format as OpenVLA's `vla-scripts/deploy.py` (see `openvla_protocol`), so OpenVLA's
+clients and our `RemotePolicy` both work against it. Answers are raw actions in OpenVLA's gripper
+convention (0 close, 1 open) whatever the policy, so one client post-processing fits every server.
+
+- `--policy openvla`: the local checkpoint; the image is used as sent (the client preprocesses, as
+  with deploy.py) and `unnorm_key` may be chosen per request.
+- `--policy scripted`: the privileged stand-in, which needs the vla-sct extension fields (`episode`,
+  `state`); our client sends them after `GET /health` says `needs_state`. One policy instance per
+  episode id (bounded, oldest evicted), so several evaluation workers can share a server.
+
+Malformed requests get 400 (unreadable JSON), 413 (body over `--max-body-mb`) or 422 (missing or
+ill-shaped fields) with a `detail` message, and the server keeps serving. Model calls are
+serialised by a lock (one model, one GPU).
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import json_numpy
+import numpy as np
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse, Response
+from starlette.concurrency import run_in_threadpool
+
+from sct_core.envs.base import ActionSpec
+from sct_core.policies.base import Policy
+from sct_core.policies.openvla_checkpoint import resolve_unnorm_key
+from sct_core.policies.openvla_conventions import check_action, gripper_from_env
+from sct_core.policies.openvla_protocol import (
+    ActRequest,
+    ProtocolError,
+    decode_request,
+    episode_from_request,
+    observation_from_request,
+)
+
+log = logging.getLogger(__name__)
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """Serve a policy over OpenVLA's POST /act protocol."""
+
+    policy: Literal["scripted", "openvla"] = "openvla"
+    host: str = "127.0.0.1"  # 0.0.0.0 exposes the policy to your network
+    port: int = 8000
+    checkpoint: str | None = None  # --policy openvla: local checkpoint folder
+    unnorm_key: str | None = None  # --policy openvla: default dataset statistics key
+    device: str = "auto"
+    dtype: str = "auto"
+    scripted_preset: Literal["default", "expert"] = "default"  # --policy scripted
+    max_body_mb: float = 8.0  # larger request bodies get 413
+    max_sessions: int = 64  # --policy scripted: episodes kept at once
+
+    def __post_init__(self):
+        if self.policy not in ("scripted", "openvla"):
+            raise ValueError(f"policy must be 'scripted' or 'openvla', got {self.policy!r}")
+        if self.policy == "openvla" and not self.checkpoint:
+            raise ValueError("--policy openvla needs --checkpoint PATH (a local OpenVLA checkpoint folder)")
+        if not (isinstance(self.port, int) and 0 <= self.port <= 65535):
+            raise ValueError(f"port must be in [0, 65535], got {self.port!r}")
+        if not self.max_body_mb > 0:
+            raise ValueError(f"max_body_mb must be > 0, got {self.max_body_mb!r}")
+        if not (isinstance(self.max_sessions, int) and self.max_sessions >= 1):
+            raise ValueError(f"max_sessions must be an integer >= 1, got {self.max_sessions!r}")
+
+
+class ServedPolicy(Protocol):
+    """What the HTTP layer needs: a name, whether the extension state is required, an answer."""
+
+    name: str
+    needs_state: bool
+
+    def answer(self, request: ActRequest) -> np.ndarray:
+        """Raw (7,) action in OpenVLA's convention; `ProtocolError` for a bad request."""
+        ...
+
+    def info(self) -> dict: ...
+
+
+class ServedOpenVLA:
+    needs_state = False
+
+    def __init__(self, policy):  # an OpenVLAPolicy (or anything with predict_raw + norm_stats)
+        self.policy = policy
+        self.name = policy.name
+
+    def answer(self, request: ActRequest) -> np.ndarray:
+        try:
+            key = resolve_unnorm_key(self.policy.norm_stats, request.unnorm_key or self.policy.unnorm_key)
+        except ValueError as exc:
+            raise ProtocolError(str(exc)) from exc
+        return self.policy.predict_raw(request.image, request.instruction, key)
+
+    def info(self) -> dict:
+        return {"unnorm_keys": sorted(self.policy.norm_stats), "default_unnorm_key": self.policy.unnorm_key}
+
+
+class ServedStateful:
+    """Any env-convention `Policy` that acts from a full `Observation` (e.g. the scripted one)."""
+
+    needs_state = True
+
+    def __init__(self, name: str, make: Callable[[ActionSpec], Policy], max_sessions: int = 64):
+        self.name, self._make, self._max = name, make, max_sessions
+        self._sessions: OrderedDict[str, Policy] = OrderedDict()
+
+    def answer(self, request: ActRequest) -> np.ndarray:
+        episode_id, seed, task, action_spec = episode_from_request(request)
+        obs = observation_from_request(request)
+        policy = self._sessions.get(episode_id)
+        if policy is None:
+            policy = self._make(action_spec)
+            policy.reset(task, seed)
+            self._sessions[episode_id] = policy
+            while len(self._sessions) > self._max:
+                self._sessions.popitem(last=False)
+        self._sessions.move_to_end(episode_id)
+        return gripper_from_env(policy.act(obs))
+
+    def info(self) -> dict:
+        return {"sessions": len(self._sessions)}
+
+
+def build_app(served: ServedPolicy, max_body_bytes: int = 8 << 20):
+    """The FastAPI app: `POST /act` (OpenVLA's protocol) and `GET /health` (ours)."""
+    app = FastAPI(title="vla-sct policy server", docs_url=None, redoc_url=None)
+    lock = threading.Lock()
+
+    def error(status: int, message: str) -> JSONResponse:
+        return JSONResponse({"detail": message}, status_code=status)
+
+    def locked_answer(request: ActRequest) -> np.ndarray:
+        with lock:
+            return check_action(served.answer(request), f"{served.name} action")
+
+    @app.post("/act")
+    async def act(request: Request):
+        declared = request.headers.get("content-length")
+        if declared is not None and (not declared.isdigit() or int(declared) > max_body_bytes):
+            return error(413, f"request body must be <= {max_body_bytes} bytes, content-length is {declared}")
+        body = bytearray()
+        async for chunk in request.stream():
+            body += chunk
+            if len(body) > max_body_bytes:
+                return error(413, f"request body must be <= {max_body_bytes} bytes")
+        try:
+            act_request = decode_request(bytes(body))
+            action = await run_in_threadpool(locked_answer, act_request)
+        except ProtocolError as exc:
+            return error(exc.status, str(exc))
+        except Exception as exc:  # a policy failure is the server's problem, not the client's request
+            log.exception("policy %s failed", served.name)
+            return error(500, f"policy {served.name} failed: {type(exc).__name__}: {exc}")
+        return Response(json_numpy.dumps(action), media_type="application/json")
+
+    @app.get("/health")
+    def health():
+        return {"status": "ok", "policy": served.name, "needs_state": served.needs_state, **served.info()}
+
+    return app
+
+
+def build_served(cfg: ServeConfig) -> ServedPolicy:
+    from sct_core.policies.factory import make_policy
+
+    if cfg.policy == "openvla":
+        kw = dict(
+            checkpoint_dir=cfg.checkpoint, unnorm_key=cfg.unnorm_key, device=cfg.device, dtype=cfg.dtype
+        )
+        return ServedOpenVLA(make_policy("openvla", None, **kw))
+    return ServedStateful(
+        "scripted", lambda spec: make_policy("scripted", spec, preset=cfg.scripted_preset), cfg.max_sessions
+    )
+
+
+class RunningServer:
+    """A uvicorn server on a background thread (tests, notebooks); `stop()` shuts it down."""
+
+    def __init__(self, app, host: str = "127.0.0.1", port: int = 0):
+        import uvicorn
+
+        self._socket = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+        self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._socket.bind((host, port))
+        self.host, self.port = host, self._socket.getsockname()[1]
+        self._server = uvicorn.Server(uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=2))
+        self._thread = threading.Thread(
+            target=self._server.run, kwargs={"sockets": [self._socket]}, daemon=True
+        )
+        self._thread.start()
+        while not self._server.started and self._thread.is_alive():
+            threading.Event().wait(0.01)
+        if not self._server.started:
+            raise RuntimeError(f"uvicorn did not start on {host}:{self.port}")
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    def stop(self) -> None:
+        self._server.should_exit = True
+        self._thread.join(timeout=10)
+        self._socket.close()
+
+
+def main(argv: list[str], prog: str) -> int:
+    import tyro
+    import uvicorn
+
+    cfg = tyro.cli(ServeConfig, args=argv, prog=prog)
+    if cfg.host not in LOOPBACK:
+        log.warning("binding %s: anyone on your network can drive this policy", cfg.host)
+    served = build_served(cfg)
+    app = build_app(served, int(cfg.max_body_mb * (1 << 20)))
+    print(
+        f"serving policy {served.name!r} on http://{cfg.host}:{cfg.port}/act (GET /health for info)",
+        flush=True,
+    )
+    uvicorn.run(app, host=cfg.host, port=cfg.port, log_level="info")
+    return 0

@@ -7,6 +7,8 @@ that produced it. A file whose episode was interrupted reads back up to its last
 from __future__ import annotations
 
 import json
+import struct
+import tempfile
 import warnings
 from collections import defaultdict
 from dataclasses import dataclass
@@ -82,15 +84,54 @@ def _latest_per_step(rows: list[Row]) -> dict[int, tuple[float, dict]]:
     return out
 
 
-def _scan(path: Path):
-    """Static component values and per-entity temporal rows of the file's recording store."""
+_FILE_HEADER = 12  # b"RRF2", 4 version bytes, 4 encoding-option bytes
+_MESSAGE_HEADER = struct.Struct("<QQ")  # message kind, payload length
+_END_OF_STREAM = 0
+
+
+def complete_prefix(path: Path) -> int:
+    """Byte length of the file header plus every whole message before any end-of-stream marker:
+    what can still be read from a file cut off while it was written (RRF2 framing, rerun 0.41)."""
+    data = Path(path).read_bytes()
+    if data[:4] != b"RRF2":
+        raise ValueError(f"{path} is not an .rrd file (starts with {data[:4]!r})")
+    offset = _FILE_HEADER
+    while offset + _MESSAGE_HEADER.size <= len(data):
+        kind, length = _MESSAGE_HEADER.unpack_from(data, offset)
+        end = offset + _MESSAGE_HEADER.size + length
+        if kind == _END_OF_STREAM or end > len(data):
+            break
+        offset = end
+    return offset
+
+
+def _read_chunks(path: Path):
     with warnings.catch_warnings():  # an interrupted file has no footer: expected, not news
         warnings.filterwarnings("ignore", message=".*no footer.*")
         reader = RrdReader(path)
-        entries = reader.recordings()
-        if not entries:
-            raise ValueError(f"{path} holds no recording")
-        chunks = list(reader.stream())
+        return reader.recordings(), list(reader.stream())
+
+
+def _chunks(path: Path):
+    """The recording's chunks; a file cut off mid-message is read up to its last whole message."""
+    try:
+        return _read_chunks(path)
+    except RuntimeError:
+        cut = complete_prefix(path)
+        if cut >= path.stat().st_size:
+            raise  # nothing was cut off: the error is something else
+    with tempfile.TemporaryDirectory() as tmp:
+        prefix = Path(tmp) / path.name
+        with open(path, "rb") as src:
+            prefix.write_bytes(src.read(cut))
+        return _read_chunks(prefix)
+
+
+def _scan(path: Path):
+    """Static component values and per-entity temporal rows of the file's recording store."""
+    entries, chunks = _chunks(path)
+    if not entries:
+        raise ValueError(f"{path} holds no recording")
     static: dict[tuple[str, str], object] = {}
     temporal: dict[str, list[Row]] = defaultdict(list)
     components: dict[str, set[str]] = defaultdict(set)

@@ -189,7 +189,7 @@ class EpisodeRecorder:
             rr.TextDocument(overview_markdown(self._meta, outcome), media_type="text/markdown"),
             static=True,
         )
-        level = rr.TextLogLevel.ERROR if result.outcome == "error" else rr.TextLogLevel.INFO
+        level = "ERROR" if result.outcome == "error" else "INFO"
         detail = f": {result.error}" if result.error else ""
         rec.log(E.EVENTS, rr.TextLog(f"episode ended: {result.outcome}{detail}", level=level))
         path = self.path

@@ -50,10 +50,10 @@ def event_level(text: str) -> str:
     """TextLog level of an event: errors stand out, decisions are warnings, the rest info."""
     t = text.lower()
     if "error" in t:
-        return rr.TextLogLevel.ERROR
+        return "ERROR"
     if t.startswith(("stop", "goal")):
-        return rr.TextLogLevel.WARN
-    return rr.TextLogLevel.INFO
+        return "WARN"
+    return "INFO"
 
 
 class StepLogger:

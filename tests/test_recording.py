@@ -1,0 +1,508 @@
+"""Rerun recording: every episode to one .rrd, read back and compared with the step records.
+
+The records come from a small real MuJoCo model (inline XML): real physics, real offscreen
+renders, a mocap "end effector" moving along a path; the files are real .rrd files read back
+with `rerun.chunk.RrdReader`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from rerun.chunk import RrdReader
+
+from sct_core import cli
+from sct_core.envs.base import TaskSpec
+from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
+from sct_core.recording import entities as E
+from sct_core.recording.reader import complete_prefix
+from sct_core.recording.recorder import recording_filename
+from sct_core.recording.replay import viewer_command
+from sct_core.recording.scene import quat_wxyz_to_xyzw
+from sct_core.recording.step_log import event_level, step_scalars
+from sct_core.records import (
+    EpisodeMeta,
+    EpisodeResult,
+    LWMEDiagnostics,
+    StepRecord,
+    TerminationDiagnostics,
+)
+from sct_core.trajectory import TrajectoryScores
+
+XML = """
+<mujoco>
+  <asset>
+    <texture name="checker" type="2d" builtin="checker" width="512" height="512"
+             rgb1=".3 .3 .35" rgb2=".2 .2 .25"/>
+    <material name="checker" texture="checker" texrepeat="4 4"/>
+  </asset>
+  <worldbody>
+    <light pos="0 0 2" dir="0 0 -1"/>
+    <camera name="front" pos="0.9 0 0.7" xyaxes="0 1 0 -0.5 0 0.9"/>
+    <geom name="floor" type="plane" size="1 1 0.1" material="checker"/>
+    <body name="table" pos="0 0 0.2">
+      <geom name="top" type="plane" size="0.3 0.3 0.01" rgba=".6 .4 .2 1"/>
+    </body>
+    <body name="cube" pos="0.05 0 0.4"><freejoint/>
+      <geom type="box" size="0.02 0.02 0.02" rgba="1 0 0 1"/></body>
+    <body name="eef" mocap="true" pos="0 0 0.5">
+      <geom type="sphere" size="0.015" rgba="0 .8 0 1" contype="0" conaffinity="0"/></body>
+  </worldbody>
+</mujoco>
+"""
+H, W = 48, 64
+CAMERAS = ("front",)
+
+
+class InlineEnv:
+    """The part of the `Env` protocol the recorder reads, over a real MuJoCo model."""
+
+    suite = "unit"
+    camera_names = CAMERAS
+
+    def __init__(self) -> None:
+        self.model = mujoco.MjModel.from_xml_string(XML)
+        self.data = mujoco.MjData(self.model)
+        self.renderer = mujoco.Renderer(self.model, H, W)
+
+    def render(self) -> np.ndarray:
+        self.renderer.update_scene(self.data, camera="front")
+        return self.renderer.render().copy()
+
+
+TASK = TaskSpec("unit", 2, "lift_cube", "lift the red cube", 300, 5)
+
+
+def make_meta(episode_id: str = "ep-unit") -> EpisodeMeta:
+    return EpisodeMeta(
+        episode_id, "inline", "unit", TASK, 3, 11, "first-success", "all", {"k": 4, "tau": 0.9}
+    )
+
+
+def simulate(env: InlineEnv, n: int, episode_id: str = "ep-unit") -> list[StepRecord]:
+    """n control steps: the mocap end effector moves along a curve, the cube falls; scores,
+    LWME and termination diagnostics switch on at different steps so every branch is logged."""
+    m, d = env.model, env.data
+    mujoco.mj_resetData(m, d)
+    rng = np.random.default_rng(0)
+    records, success_images = [], []
+    offset = np.zeros(3)
+    for i in range(n):
+        original = rng.uniform(-1, 1, 7)
+        perturbed = i % 3 == 1
+        final = original + (rng.normal(0, 0.1, 7) if perturbed else 0.0)
+        if perturbed:
+            offset += 0.004 * final[:3]
+        d.mocap_pos[0] = [0.1 * np.sin(0.2 * i), 0.1 * np.cos(0.2 * i) - 0.1, 0.5 - 0.005 * i]
+        for _ in range(10):
+            mujoco.mj_step(m, d)
+        image = env.render()
+        if i in (2, 5):
+            success_images.append(image)
+        scores = TrajectoryScores(0.1 + 0.01 * i, 0.9 - 0.01 * i, 0.5, 0.4 + 0.02 * i) if i >= 4 else None
+        lwme = LWMEDiagnostics(
+            i % 2 == 0, "" if i % 2 == 0 else "no weight above floor", None, None, 1.5 + i, 0.7
+        )
+        term = None
+        if i >= 6:
+            best = 1 if i < 9 else 0
+            term = TerminationDiagnostics(
+                0.5 + 0.03 * i, best, 0.95, ((best, 0.5 + 0.03 * i),), (success_images[1 - best],)
+            )
+        events = ("gate opened",) if i == 4 else ("perturbation applied",) if perturbed else ()
+        if i == n - 1:
+            events += ("stop issued", "goal reached")
+        eef = d.xpos[m.body("eef").id].copy()
+        records.append(
+            StepRecord(
+                episode_id=episode_id,
+                step=i,
+                sim_time=float(d.time),
+                original_action=original,
+                final_action=final,
+                perturbed=perturbed,
+                scores=scores,
+                quality_threshold=0.6,
+                gate_open=i >= 4,
+                lwme=lwme if i >= 4 else None,
+                termination=term,
+                stop=i == n - 1,
+                goal_holds=i >= n - 2,
+                eef_pos=eef,
+                eef_quat=d.xquat[m.body("eef").id].copy(),
+                bare_eef_pos=eef - offset,
+                gripper=0.5,
+                images={"front": image},
+                body_xpos=d.xpos.copy(),
+                body_xquat=d.xquat.copy(),
+                events=events,
+            )
+        )
+    return records
+
+
+def make_result(n: int, outcome: str = "failure", episode_id: str = "ep-unit") -> EpisodeResult:
+    return EpisodeResult(
+        episode_id,
+        "inline",
+        "unit",
+        2,
+        3,
+        11,
+        "first-success",
+        "all",
+        outcome,
+        n,
+        True,
+        outcome != "success",
+        True,
+        n // 3,
+        1.25,
+        "" if outcome != "error" else "env: boom",
+    )
+
+
+@pytest.fixture(scope="module")
+def env() -> InlineEnv:
+    return InlineEnv()
+
+
+@pytest.fixture(scope="module")
+def records(env) -> list[StepRecord]:
+    return simulate(env, 14)
+
+
+def record_episode(env, records, directory, outcome="failure", end=True, **cfg) -> EpisodeRecorder:
+    recorder = EpisodeRecorder(RecorderConfig(directory=directory, **cfg))
+    recorder.on_episode_start(make_meta(records[0].episode_id), env)
+    for r in records:
+        recorder.on_step(r)
+    if end:
+        recorder.on_episode_end(make_result(len(records), outcome, records[0].episode_id))
+    return recorder
+
+
+@pytest.fixture(scope="module")
+def recorded(env, records, tmp_path_factory):
+    recorder = record_episode(env, records, tmp_path_factory.mktemp("rec"))
+    return recorder.path, read_recording(recorder.path)
+
+
+def nan_or(x):
+    return np.nan if x is None else x
+
+
+# -- a full episode read back ----------------------------------------------------------------------
+def test_steps_timelines_and_identity(recorded, records):
+    path, rec = recorded
+    assert path.is_file() and path.suffix == ".rrd"
+    assert rec.recording_id == "ep-unit" and rec.application_id == E.APP_ID
+    assert rec.num_steps == len(records)
+    np.testing.assert_array_equal(rec.steps, [r.step for r in records])
+    np.testing.assert_allclose(rec.sim_time, [r.sim_time for r in records], atol=1e-9)
+    reader = RrdReader(path)
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1  # the default layout
+
+
+def test_actions_per_dimension_match(recorded, records):
+    _, rec = recorded
+    for k, name in enumerate(E.ACTION_NAMES):
+        np.testing.assert_array_equal(
+            rec.series[f"actions/{name}/original"], [r.original_action[k] for r in records]
+        )
+        np.testing.assert_array_equal(
+            rec.series[f"actions/{name}/final"], [r.final_action[k] for r in records]
+        )
+    # the perturbation is visible in the file: final differs from original exactly where perturbed
+    differs = rec.series["actions/dx/final"] != rec.series["actions/dx/original"]
+    np.testing.assert_array_equal(differs, [r.perturbed for r in records])
+
+
+def test_scores_gate_lwme_termination_match(recorded, records):
+    _, rec = recorded
+    s = rec.series
+    expect = {
+        "scores/trajectory/efficiency": [nan_or(r.scores and r.scores.efficiency) for r in records],
+        "scores/trajectory/stability": [nan_or(r.scores and r.scores.stability) for r in records],
+        "scores/trajectory/smoothness": [nan_or(r.scores and r.scores.smoothness) for r in records],
+        "scores/quality/quality": [nan_or(r.scores and r.scores.quality) for r in records],
+        "scores/quality/threshold": [r.quality_threshold for r in records],
+        "lwme/n_eff": [nan_or(r.lwme and r.lwme.n_eff) for r in records],
+        "lwme/support": [np.nan if r.lwme is None else float(r.lwme.supported) for r in records],
+        "termination/score/best_score": [nan_or(r.termination and r.termination.best_score) for r in records],
+        "termination/score/tau": [nan_or(r.termination and r.termination.threshold) for r in records],
+        "status/gate_open": [float(r.gate_open) for r in records],
+        "status/perturbed": [float(r.perturbed) for r in records],
+        "status/stop": [float(r.stop) for r in records],
+        "status/goal_holds": [float(r.goal_holds) for r in records],
+    }
+    for key, values in expect.items():
+        np.testing.assert_array_equal(s[key], np.asarray(values, dtype=float), err_msg=key)
+    assert (
+        np.isnan(s["scores/quality/quality"][:4]).all()
+        and not np.isnan(s["scores/quality/quality"][4:]).any()
+    )
+
+
+def test_images_decode_at_size_and_resemble_the_renders(recorded, records):
+    _, rec = recorded
+    frames = rec.camera_images("front")
+    assert sorted(frames) == [r.step for r in records]
+    errors = []
+    for r in records:
+        img = decode_jpeg(frames[r.step])
+        assert img.shape == (H, W, 3) and img.dtype == np.uint8
+        errors.append(np.abs(img.astype(int) - r.images["front"].astype(int)).mean())
+    assert max(errors) < 6.0  # JPEG q85 of a small render: a few grey levels on average
+    # colours survive the round trip (RGB, not BGR): the red cube stays red somewhere
+    first = records[0].images["front"].astype(int)
+    assert np.abs(decode_jpeg(frames[0]).astype(int) - first[..., ::-1]).mean() > max(errors)
+
+
+def test_nearest_success_image_logged_when_the_match_changes(recorded, records):
+    _, rec = recorded
+    nearest = rec.images[E.NEAREST_SUCCESS]
+    assert sorted(nearest) == [6, 9]  # best index 1 from step 6, index 0 from step 9
+    for step in (6, 9):
+        expected = records[step].termination.top_images[0].astype(int)
+        got = decode_jpeg(nearest[step]).astype(int)
+        assert got.shape == expected.shape and np.abs(got - expected).mean() < 6.0
+
+
+def test_both_paths_present_and_distinct(recorded, records):
+    _, rec = recorded
+    executed, bare = rec.paths[E.PATH_EXECUTED], rec.paths[E.PATH_BARE]
+    np.testing.assert_allclose(executed, [r.eef_pos for r in records], atol=1e-6)  # float32 in file
+    np.testing.assert_allclose(bare, [r.bare_eef_pos for r in records], atol=1e-6)
+    assert np.linalg.norm(executed[-1] - bare[-1]) > 1e-3
+    assert rec.components[E.PATH_EXECUTED] >= {"LineStrips3D:strips", "LineStrips3D:colors"}
+
+
+def test_scene_geometry_once_and_moving_body_transforms(recorded, records, env):
+    _, rec = recorded
+    geoms = [e for e, c in rec.components.items() if e.startswith(f"{E.SCENE_ROOT}/visual_geometries/")]
+    assert any("Mesh3D:vertex_positions" in rec.components[e] for e in geoms)
+    table_top = f"{E.SCENE_ROOT}/visual_geometries/table/top"  # untextured plane: drawn by us
+    assert "Mesh3D:vertex_positions" in rec.components[table_top]
+    m = env.model
+    for name in ("cube", "eef"):
+        b = m.body(name).id
+        entity = f"{E.SCENE_ROOT}/bodies/{name}"
+        np.testing.assert_allclose(
+            rec.body_translations[entity], [r.body_xpos[b] for r in records], atol=1e-6
+        )
+        np.testing.assert_allclose(
+            rec.body_quaternions[entity], [r.body_xquat[b] for r in records], atol=1e-6
+        )
+    table = rec.body_translations[f"{E.SCENE_ROOT}/bodies/table"]
+    assert np.isnan(table[1:]).all()  # a static body is posed once, not per step
+
+
+def test_metadata_outcome_and_events(recorded, records):
+    _, rec = recorded
+    meta = rec.meta
+    assert meta["task"]["name"] == "lift_cube" and meta["task"]["instruction"] == "lift the red cube"
+    assert (meta["suite"], meta["init_state"], meta["seed"], meta["protocol"]) == (
+        "unit",
+        3,
+        11,
+        "first-success",
+    )
+    assert meta["config"] == {"k": 4, "tau": 0.9} and meta["cameras"] == ["front"]
+    assert rec.outcome == dataclasses.asdict(make_result(len(records)))
+    expected = [(r.step, text) for r in records for text in r.events] + [
+        (records[-1].step, "episode ended: failure")
+    ]
+    assert [(e.step, e.text) for e in rec.events] == expected
+    levels = {e.text: e.level for e in rec.events}
+    assert levels["stop issued"] == "WARN" and levels["gate opened"] == "INFO"
+
+
+# -- interruption, modes, names ------------------------------------------------------------------
+def test_episode_never_ended_reads_back_every_step(env, records, tmp_path):
+    recorder = record_episode(env, records[:9], tmp_path, end=False)
+    rec = read_recording(recorder.path)  # read while the stream is still open
+    assert rec.num_steps == 9 and rec.outcome is None and rec.meta["task"]["name"] == "lift_cube"
+    recorder.close()
+    assert read_recording(recorder.path).num_steps == 9
+
+
+CHILD = """
+import sys
+sys.path.insert(0, {tests!r})
+import test_recording as t
+env = t.InlineEnv()
+records = t.simulate(env, 12)
+recorder = t.EpisodeRecorder(t.RecorderConfig(directory={directory!r}, flush_every={flush_every}))
+recorder.on_episode_start(t.make_meta(), env)
+print(recorder.path, flush=True)
+for r in records[:{steps}]:
+    recorder.on_step(r)
+print("logged", flush=True)
+sys.stdin.readline()  # wait to be killed
+"""
+
+
+@pytest.mark.parametrize(("flush_every", "expected"), [(1, 8), (5, 5)])
+def test_killed_process_leaves_a_readable_file(tmp_path, flush_every, expected):
+    code = CHILD.format(
+        tests=str(Path(__file__).parent), directory=str(tmp_path), flush_every=flush_every, steps=8
+    )
+    child = subprocess.Popen(
+        [sys.executable, "-c", code],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+    )
+    try:
+        path = Path(child.stdout.readline().strip())
+        assert child.stdout.readline().strip() == "logged"
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    rec = read_recording(path)
+    assert rec.outcome is None
+    np.testing.assert_array_equal(rec.steps, np.arange(expected))  # every flushed step, no more
+    assert len(rec.camera_images("front")) == expected
+
+
+def test_file_cut_mid_message_reads_back_a_prefix(env, records, tmp_path):
+    recorder = record_episode(env, records, tmp_path, end=False)
+    data = recorder.path.read_bytes()  # what a process killed now leaves: no end marker, no footer
+    recorder.close()
+    assert complete_prefix(recorder.path) < recorder.path.stat().st_size  # closed: end marker + footer
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(data)
+    assert complete_prefix(cut) == len(data) and read_recording(cut).num_steps == len(records)
+    last = 0
+    for frac in (0.6, 0.8, 0.97):
+        cut.write_bytes(data[: int(len(data) * frac)])
+        assert complete_prefix(cut) < int(len(data) * frac)  # the last message is cut off
+        rec = read_recording(cut)
+        np.testing.assert_array_equal(rec.steps, np.arange(rec.num_steps))  # a clean prefix
+        assert last <= rec.num_steps < len(records)
+        last = rec.num_steps
+    assert last > 0
+
+
+def test_failures_mode_keeps_only_failed_episodes(env, records, tmp_path):
+    ok = record_episode(env, records[:5], tmp_path, outcome="success", mode="failures")
+    assert ok.path is None and list(tmp_path.glob("*.rrd")) == []
+    bad = record_episode(env, records[:5], tmp_path, outcome="error", mode="failures")
+    assert bad.path is not None and list(tmp_path.glob("*.rrd")) == [bad.path]
+    assert read_recording(bad.path).outcome["error"] == "env: boom"
+
+
+def test_none_mode_writes_nothing(env, records, tmp_path):
+    recorder = record_episode(env, records[:5], tmp_path / "none", mode="none")
+    assert recorder.path is None and not (tmp_path / "none").exists()
+
+
+def test_file_names_never_collide(env, records, tmp_path):
+    import datetime as dt
+
+    now = dt.datetime(2026, 12, 13, 4, 38, 5)
+    meta = dataclasses.replace(make_meta(), suite="libero spatial/x")
+    names = {recording_filename(meta, now) for _ in range(500)}
+    assert len(names) == 500
+    assert all(re.fullmatch(r"20261213-043805_libero-spatial-x_t02_i003_[0-9a-f]{8}\.rrd", n) for n in names)
+    paths = {record_episode(env, records[:2], tmp_path).path for _ in range(3)}  # same episode, 3 runs
+    assert len(paths) == 3 and all(p.is_file() for p in paths)
+
+
+def test_texture_shrunk_in_the_file(recorded):
+    path, _ = recorded
+    fmt = None
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == f"/{E.SCENE_ROOT}/visual_geometries/world/floor":
+            rb = chunk.to_record_batch()
+            if "Mesh3D:albedo_texture_format" in rb.schema.names:
+                fmt = rb.column("Mesh3D:albedo_texture_format")[0].values[0].as_py()
+    assert fmt is not None and max(fmt["width"], fmt["height"]) == 256  # 512² in the model
+
+
+@pytest.mark.parametrize(
+    ("field", "value"), [("mode", "some"), ("jpeg_quality", 0), ("flush_every", 0), ("max_texture", 0)]
+)
+def test_bad_config_names_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        RecorderConfig(**{field: value})
+
+
+def test_bad_body_poses_rejected(env, records, tmp_path):
+    recorder = EpisodeRecorder(directory=tmp_path)
+    recorder.on_episode_start(make_meta(), env)
+    bad = dataclasses.replace(records[0], body_xpos=records[0].body_xpos[:2])
+    with pytest.raises(ValueError, match="body poses"):
+        recorder.on_step(bad)
+    recorder.close()
+
+
+# -- small pure pieces ---------------------------------------------------------------------------
+@given(st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4))
+def test_quaternion_order_roundtrip(q):
+    q = np.asarray(q)
+    xyzw = quat_wxyz_to_xyzw(q)
+    np.testing.assert_array_equal(xyzw, [q[1], q[2], q[3], q[0]])
+    np.testing.assert_array_equal(np.roll(xyzw, 1), q)
+
+
+def test_step_scalars_follow_the_declared_series(records):
+    values = step_scalars(records[0])
+    assert list(values) == list(E.SERIES)
+    assert all(len(values[k]) == len(names) for k, names in E.SERIES.items())
+
+
+def test_event_levels():
+    assert event_level("policy error: boom") == "ERROR"
+    assert event_level("stop issued") == "WARN" and event_level("goal reached") == "WARN"
+    assert event_level("perturbation applied") == "INFO"
+
+
+# -- the replay command --------------------------------------------------------------------------
+def test_replay_summary_reads_the_file(recorded, capsys):
+    path, _ = recorded
+    assert cli.main(["replay", str(path), "--summary"]) == 0
+    out = capsys.readouterr().out
+    assert "lift_cube: lift the red cube" in out and "init state 3, seed 11" in out
+    assert "outcome       failure after 14 steps" in out and "14 steps (step 0..13" in out
+    assert "stop issued" in out and "gate opened" in out and "k=4, tau=0.9" in out
+
+
+def test_replay_summary_of_interrupted_file(env, records, tmp_path, capsys):
+    recorder = record_episode(env, records[:3], tmp_path, end=False)
+    recorder.close()
+    assert cli.main(["replay", str(recorder.path), "--summary"]) == 0
+    assert "interrupted before it ended" in capsys.readouterr().out
+
+
+def test_replay_builds_a_working_viewer_command(recorded, capsys):
+    path, _ = recorded
+    assert cli.main(["replay", str(path), "--dry-run"]) == 0
+    cmd = capsys.readouterr().out.split()
+    assert cmd == viewer_command(path) and cmd[-1] == str(path)
+    version = subprocess.run([*cmd[:-1], "--version"], capture_output=True, text=True, timeout=60)
+    assert version.returncode == 0 and "rerun" in version.stdout.lower()
+
+
+@pytest.mark.parametrize("name", ["missing.rrd", "notes.txt"])
+def test_replay_rejects_bad_file(tmp_path, name, capsys):
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(SystemExit) as err:
+        cli.main(["replay", str(tmp_path / name)])
+    assert err.value.code == 2
+    assert "file" in capsys.readouterr().err

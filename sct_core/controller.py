@@ -242,8 +242,9 @@ class SCTController:
     def _success_detector(self) -> TerminationDetector:
         if self._detector_key != self._key:
             self._detector.clear()
-            for img in self.memory.success_images(self._key):
-                self._detector.add(img, self._key)
+            images = self.memory.success_images(self._key)
+            if len(images):
+                self._detector.extend(images, self._key)
             self._detector_key = self._key
         return self._detector
 

@@ -1,0 +1,324 @@
+"""`vla-sct eval` (the paper's Table 1 / Table 2) and `vla-sct sweep` (Fig. 3).
+
+    vla-sct eval --suite all --episodes-per-task 5 --modules ablation --protocol self-stop --out results/x
+    vla-sct sweep --param quality_threshold --values 0.55,0.65,0.75,0.85,0.95 --out results/sweep
+
+Every row (an ablation row or a sweep value) runs the same episodes (same tasks, initial states
+and seeds) starting from the same memory: the loaded `--memory` file plus the warm-up episodes of
+the bare policy on initial states disjoint from the evaluated ones (taken from the end of each
+task's list). Unless `--frozen-memory`, each row then learns online from its own successes.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import tyro
+from tqdm import tqdm
+
+from sct_core.config import MODULES, TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
+from sct_core.evaluation.plots import sweep_plot
+from sct_core.evaluation.results import ResultsStore, atomic_write_text
+from sct_core.evaluation.rounds import EpisodeJob, RowRun, env_for, latest_per_episode, make_backend
+from sct_core.evaluation.tables import aggregate, detail_table, stats_to_json, table1
+from sct_core.memory import ExperienceMemory
+from sct_core.runner import PROTOCOLS, episode_seed
+
+SUITES = {
+    "embedded": ("spatial", "object", "goal", "long"),
+    "libero": ("libero_spatial", "libero_object", "libero_goal", "libero_10"),
+}
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Batch evaluation of a policy with and without the SCT modules."""
+
+    env: Literal["embedded", "libero"] = "embedded"
+    """Benchmark: the embedded MuJoCo tabletop or real LIBERO scenes (needs the [libero] extra)."""
+    suite: str = "spatial"
+    """Suite name, or 'all' for the env's four suites."""
+    tasks: tuple[int, ...] = ()
+    """Task ids to evaluate (default: every task of the suite)."""
+    episodes_per_task: int = 5
+    """Initial states per task (states 0..N-1 in the task's stored order, as LIBERO's protocol)."""
+    modules: Literal["none", "ab", "c", "all", "ablation"] = "ablation"
+    """Which SCT modules are on; 'ablation' runs the four rows of paper Table 2."""
+    protocol: Literal["first-success", "self-stop"] = "first-success"
+    """first-success: end at the first goal-holding step. self-stop: end at the controller's stop
+    or the step limit; success iff the goal holds at the last step."""
+    workers: int = 1
+    """Parallel episode workers (results do not depend on it)."""
+    backend: Literal["local", "ray"] = "local"
+    """local: in-process (1 worker) or a process pool; ray: Ray tasks."""
+    ray_address: str | None = None
+    """Ray cluster address (default: start Ray locally with `workers` CPUs)."""
+    out: Path = Path("results/eval")
+    """Output folder: episodes.jsonl (resumable), summary.json, results.md."""
+    policy: str = "scripted"
+    """Policy name for sct_core.policies.factory (scripted | openvla | remote)."""
+    policy_args: tuple[str, ...] = ()
+    """Extra policy arguments as name=value (e.g. url=http://127.0.0.1:8000)."""
+    warmup_episodes: int = 0
+    """Bare-policy episodes per task run first to fill the memory (on disjoint initial states)."""
+    memory: Path | None = None
+    """Load the experience memory from this .npz before the warm-up."""
+    save_memory: Path | None = None
+    """Save the memory of the last row (e.g. the full VLA-SCT row) here at the end."""
+    frozen_memory: bool = False
+    """Do not learn from evaluation episodes (only the loaded memory and the warm-up)."""
+    round_size: int = 8
+    """Episodes per round; the memory is merged between rounds (part of the result's definition)."""
+    base_seed: int = 0
+    """Base of the per-episode seeds."""
+    max_steps: int | None = None
+    """Cap on the task's step limit (for quick runs; default: the task's own limit)."""
+    record: Literal["all", "failures", "none"] = "all"
+    """Rerun recording of evaluation episodes."""
+    record_dir: Path = Path("recordings")
+    """Folder for the .rrd files."""
+    image_size: int = 224
+    """Camera image size of the env."""
+    sct: SCTConfig = field(default_factory=SCTConfig)
+    """SCT controller settings (module switches are set per row)."""
+
+    def __post_init__(self) -> None:
+        for name in ("episodes_per_task", "workers", "round_size", "image_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.warmup_episodes < 0:
+            raise ValueError(f"--warmup-episodes must be >= 0, got {self.warmup_episodes}")
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}")
+        for arg in self.policy_args:
+            if "=" not in arg:
+                raise ValueError(f"--policy-args entries must be name=value, got {arg!r}")
+
+
+@dataclass(frozen=True)
+class SweepConfig(EvalConfig):
+    """Sensitivity of the full VLA-SCT to one config field (paper Fig. 3)."""
+
+    param: str = "quality_threshold"
+    """Config field: a tunable name (quality_threshold, tau, alpha, ...) or a dotted path."""
+    values: tuple[str, ...] = ("0.55", "0.65", "0.75", "0.85", "0.95")
+    """Values, comma- or space-separated."""
+    modules: Literal["none", "ab", "c", "all", "ablation"] = "all"
+    out: Path = Path("results/sweep")
+
+
+def suites_for(cfg: EvalConfig) -> tuple[str, ...]:
+    if cfg.suite == "all":
+        return SUITES[cfg.env]
+    return (cfg.suite,)
+
+
+def _env_kwargs(cfg: EvalConfig) -> tuple:
+    return (("image_size", cfg.image_size),) if cfg.env == "embedded" else ()
+
+
+def _jobs(
+    cfg: EvalConfig, row: str, sct: SCTConfig, protocol: str, inits_of, record: str
+) -> list[EpisodeJob]:
+    """One row's episodes, interleaved (init state, suite, task) so every round spans the tasks."""
+    per_suite = []
+    for suite in suites_for(cfg):
+        env = env_for(cfg.env, suite, _env_kwargs(cfg))
+        tasks = [t for t in env.tasks() if not cfg.tasks or t.task_id in cfg.tasks]
+        if not tasks:
+            known = ", ".join(str(t.task_id) for t in env.tasks())
+            raise ValueError(f"--tasks {list(cfg.tasks)} selects no task of suite {suite!r} (has {known})")
+        per_suite.append((suite, tasks))
+    specs = []
+    depth = max(len(inits_of(t)) for _, tasks in per_suite for t in tasks)
+    for k in range(depth):
+        for suite, tasks in per_suite:
+            for task in tasks:
+                inits = inits_of(task)
+                if k < len(inits):
+                    specs.append((suite, task.task_id, inits[k]))
+    common = dict(
+        env=cfg.env,
+        protocol=protocol,
+        config=config_to_dict(sct),
+        policy=cfg.policy,
+        policy_kwargs=tuple(sorted(a.split("=", 1) for a in cfg.policy_args)),
+        env_kwargs=_env_kwargs(cfg),
+        max_steps=cfg.max_steps,
+        record=record,
+        record_dir=str(cfg.record_dir),
+    )
+    return [
+        EpisodeJob(
+            row=row,
+            index=i,
+            suite=s,
+            task_id=t,
+            init_state=n,
+            seed=episode_seed(s, t, n, cfg.base_seed),
+            **common,
+        )
+        for i, (s, t, n) in enumerate(specs)
+    ]
+
+
+def _eval_inits(cfg: EvalConfig):
+    def inits(task):
+        if cfg.episodes_per_task + cfg.warmup_episodes > task.num_init_states:
+            raise ValueError(
+                f"--episodes-per-task {cfg.episodes_per_task} + --warmup-episodes {cfg.warmup_episodes} "
+                f"exceeds the {task.num_init_states} initial states of {task.suite}/{task.task_id}"
+            )
+        return list(range(cfg.episodes_per_task))
+
+    return inits
+
+
+def _warmup_inits(cfg: EvalConfig):
+    # Disjoint from the evaluated states 0..N-1: counted down from the last stored state.
+    return lambda task: [task.num_init_states - 1 - k for k in range(cfg.warmup_episodes)]
+
+
+def _copy(memory: ExperienceMemory) -> ExperienceMemory:
+    out = ExperienceMemory(memory.capacity_steps_per_task, memory.capacity_images_per_task)
+    out.merge(memory)
+    return out
+
+
+def run_rows(cfg: EvalConfig, rows: list[tuple[str, SCTConfig, dict]]) -> tuple[list[dict], list[str]]:
+    """Warm-up, then every row from the warm-up memory; returns the evaluated episodes' JSONL lines
+    (latest per episode) and the error messages."""
+    store = ResultsStore(cfg.out)
+    memory = ExperienceMemory.load(cfg.memory) if cfg.memory else ExperienceMemory()
+    warm = _jobs(cfg, "warmup", with_modules(cfg.sct, "none"), "first-success", _warmup_inits(cfg), "none")
+    warm = warm if cfg.warmup_episodes else []
+    row_jobs = [
+        (name, _jobs(cfg, name, sct, cfg.protocol, _eval_inits(cfg), cfg.record), extra)
+        for name, sct, extra in rows
+    ]
+    total = len(warm) + sum(len(j) for _, j, _ in row_jobs)
+    backend = make_backend(cfg.backend, cfg.workers, cfg.ray_address)
+    bar = tqdm(total=total, desc="episodes", unit="ep", dynamic_ncols=True)
+    errors: list[str] = []
+
+    def progress(row: str):
+        seen = {"n": 0, "ok": 0}
+
+        def on_result(line: dict) -> None:
+            seen["n"] += 1
+            seen["ok"] += line["outcome"] == "success"
+            if line["outcome"] == "error":
+                errors.append(f"{line['episode_id']}: {line['error']}")
+                tqdm.write(f"error in {line['episode_id']}: {line['error']}", file=sys.stderr)
+            bar.set_postfix_str(f"{row}: {seen['ok']}/{seen['n']} ok")
+            bar.update(1)
+
+        return on_result
+
+    try:
+        if warm:
+            bar.set_description("warm-up")
+            memory = RowRun("warmup", warm, store, cfg.round_size).run(memory, backend, progress("warmup"))
+        last = memory
+        for name, jobs, extra in row_jobs:
+            bar.set_description(str(name))
+            run = RowRun(name, jobs, store, cfg.round_size, frozen=cfg.frozen_memory, extra=extra)
+            last = run.run(_copy(memory), backend, progress(name))
+    finally:
+        bar.close()
+        backend.close()
+    if cfg.save_memory:
+        last.save(cfg.save_memory)
+    names = {name for name, _, _ in rows}
+    return [e for e in latest_per_episode(store.read_episodes()) if e["row"] in names], errors
+
+
+def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, errors, stats, tables: str) -> None:
+    store = ResultsStore(cfg.out)
+    command = " ".join([prog, *argv])
+    store.write_summary(
+        {
+            "command": command,
+            "env": cfg.env,
+            "suites": list(suites_for(cfg)),
+            "protocol": cfg.protocol,
+            "episodes_per_task": cfg.episodes_per_task,
+            "warmup_episodes_per_task": cfg.warmup_episodes,
+            "round_size": cfg.round_size,
+            "frozen_memory": cfg.frozen_memory,
+            "episodes": len(episodes),
+            "errors": errors,
+            "sct": config_to_dict(cfg.sct),
+            "rows": stats_to_json(stats),
+        }
+    )
+    atomic_write_text(cfg.out / "results.md", f"Command: `{command}`\n\n{tables}\n")
+    print(tables)
+
+
+def _parse(cls, argv, prog):
+    try:
+        return tyro.cli(cls, args=argv, prog=prog)
+    except ValueError as exc:  # __post_init__ checks: show the message, not a traceback
+        print(f"{prog}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def eval_main(argv: list[str], prog: str = "vla-sct eval") -> int:
+    cfg = _parse(EvalConfig, argv, prog)
+    names = list(MODULES) if cfg.modules == "ablation" else [cfg.modules]
+    rows = [(name, with_modules(cfg.sct, name), {}) for name in names]
+    episodes, errors = run_rows(cfg, rows)
+    stats = aggregate(episodes, baseline="none" if "none" in names else None)
+    tables = f"{table1(stats)}\n\n{detail_table(stats)}"
+    _write_outputs(cfg, argv, prog, episodes, errors, stats, tables)
+    return 0
+
+
+def resolve_param(param: str) -> str:
+    """A tunable's short name (`alpha`) or a dotted config path (`perturbation.alpha`)."""
+    path = TUNABLES[param].path if param in TUNABLES else param
+    get_path(SCTConfig(), path)  # raises with the unknown name
+    return path
+
+
+def parse_values(values: tuple[str, ...]) -> list[float]:
+    out = []
+    for chunk in values:
+        for v in chunk.split(","):
+            if v.strip():
+                try:
+                    out.append(float(v))
+                except ValueError:
+                    raise ValueError(f"--values must be numbers, got {v!r}") from None
+    if not out:
+        raise ValueError("--values is empty")
+    return out
+
+
+def sweep_main(argv: list[str], prog: str = "vla-sct sweep") -> int:
+    cfg = _parse(SweepConfig, argv, prog)
+    try:
+        path = resolve_param(cfg.param)
+        values = parse_values(cfg.values)
+        if cfg.modules == "ablation":
+            raise ValueError("--modules ablation is for `eval`; a sweep varies one config field")
+        base = with_modules(cfg.sct, cfg.modules)
+        rows = [
+            (f"{cfg.param}={v:g}", replace_path(base, path, v), {"param": path, "value": v}) for v in values
+        ]
+    except ValueError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    episodes, errors = run_rows(cfg, rows)
+    stats = aggregate(episodes, baseline=None)
+    pooled = {s.row: s for s in stats if s.suite == "average"}
+    order = [name for name, _, _ in rows]
+    plot = sweep_plot(cfg.param, values, [pooled[r] for r in order], cfg.out / "sweep.png")
+    label = cfg.param
+    tables = f"{table1(stats, label)}\n\n{detail_table(stats, label)}\n\n![sweep]({plot.name})"
+    _write_outputs(cfg, argv, prog, episodes, errors, stats, tables)
+    return 0

@@ -1,0 +1,50 @@
+"""The sensitivity plot (paper Fig. 3): gate activation rate and success rate against a config value."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from sct_core.evaluation.tables import RowStats
+
+
+def sweep_plot(param: str, values: list[float], stats: list[RowStats], path: Path, title: str = "") -> Path:
+    """Write a PNG with success % (95 % Wilson bars) and activation % per value; `stats` are the
+    pooled ("average") rows, one per value, in the order of `values`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if len(values) != len(stats):
+        raise ValueError(f"need one stats row per value, got {len(values)} values and {len(stats)} rows")
+    success = [100 * s.success_rate for s in stats]
+    err = [
+        [100 * (s.success_rate - s.ci_low) for s in stats],
+        [100 * (s.ci_high - s.success_rate) for s in stats],
+    ]
+    fig, ax = plt.subplots(figsize=(5.2, 3.4), dpi=120)
+    ax.errorbar(values, success, yerr=err, marker="o", capsize=3, label="success rate (95% CI)")
+    ax.plot(
+        values, [100 * s.gate_rate for s in stats], marker="s", linestyle="--", label="gate activation rate"
+    )
+    ax.set_xlabel(param)
+    ax.set_ylabel("%")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    n = stats[0].n if stats else 0
+    ax.set_title(title or f"sensitivity to {param} (n = {n} episodes per value)", fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png")
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        Path(tmp).unlink(missing_ok=True)
+    return path

@@ -1,0 +1,123 @@
+"""Evaluation files in an output folder, written so an interrupted run resumes without loss.
+
+    OUT/episodes.jsonl          one JSON line per finished episode, appended (and fsynced) as it ends
+    OUT/pending/<id>.npz        the memory delta of a finished episode whose round is not merged yet
+    OUT/memory/<row>.json       {"rounds_done": r, "file": ...}: the row's memory after round r
+    OUT/memory/<row>-r<r>.npz   that memory
+    OUT/summary.json            aggregate numbers (atomic)
+    OUT/results.md              the Markdown tables (atomic)
+
+Resume rule: a row restarts from its last merged round; the episodes of the next round already in
+episodes.jsonl are not run again, and their deltas are read back from pending/.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from sct_core.memory import ExperienceMemory
+from sct_core.records import EpisodeResult
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temp file in the same folder and `os.replace`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def result_to_json(result: EpisodeResult, **extra) -> dict:
+    return {**dataclasses.asdict(result), **extra}
+
+
+class ResultsStore:
+    """The output folder of one `eval`/`sweep` run."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.jsonl = self.out / "episodes.jsonl"
+        self.pending = self.out / "pending"
+        self.memdir = self.out / "memory"
+
+    # -- episodes ------------------------------------------------------------------------------
+    def read_episodes(self) -> list[dict]:
+        """All finished episodes; a torn last line (killed mid-write) is ignored."""
+        if not self.jsonl.exists():
+            return []
+        rows = []
+        for line in self.jsonl.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        return rows
+
+    def append_episode(self, record: dict) -> None:
+        line = json.dumps(record, sort_keys=True)
+        with open(self.jsonl, "a") as f:
+            # A torn line from an earlier kill must not swallow this one.
+            if f.tell() > 0 and not self._ends_with_newline():
+                f.write("\n")
+            f.write(line + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def _ends_with_newline(self) -> bool:
+        with open(self.jsonl, "rb") as f:
+            f.seek(-1, os.SEEK_END)
+            return f.read(1) == b"\n"
+
+    # -- memory deltas of the current round ----------------------------------------------------
+    def save_pending(self, episode_id: str, delta: ExperienceMemory) -> None:
+        self.pending.mkdir(parents=True, exist_ok=True)
+        delta.save(self.pending / f"{episode_id}.npz")
+
+    def load_pending(self, episode_id: str) -> ExperienceMemory | None:
+        path = self.pending / f"{episode_id}.npz"
+        return ExperienceMemory.load(path) if path.exists() else None
+
+    def drop_pending(self, episode_ids) -> None:
+        for eid in episode_ids:
+            (self.pending / f"{eid}.npz").unlink(missing_ok=True)
+
+    # -- memory checkpoints per row ------------------------------------------------------------
+    def _pointer(self, row: str) -> Path:
+        return self.memdir / f"{_safe(row)}.json"
+
+    def load_checkpoint(self, row: str) -> tuple[int, ExperienceMemory | None]:
+        """(rounds done, memory after them) for a row; (0, None) when the row has not started."""
+        ptr = self._pointer(row)
+        if not ptr.exists():
+            return 0, None
+        state = json.loads(ptr.read_text())
+        return int(state["rounds_done"]), ExperienceMemory.load(self.memdir / state["file"])
+
+    def save_checkpoint(self, row: str, rounds_done: int, memory: ExperienceMemory) -> None:
+        self.memdir.mkdir(parents=True, exist_ok=True)
+        name = f"{_safe(row)}-r{rounds_done:04d}.npz"
+        memory.save(self.memdir / name)
+        old = json.loads(self._pointer(row).read_text())["file"] if self._pointer(row).exists() else None
+        atomic_write_text(self._pointer(row), json.dumps({"rounds_done": rounds_done, "file": name}))
+        if old and old != name:
+            (self.memdir / old).unlink(missing_ok=True)
+
+    def write_summary(self, summary: dict) -> None:
+        atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in name)

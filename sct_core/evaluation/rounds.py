@@ -1,0 +1,297 @@
+"""Episodes in fixed rounds on a backend (in-process, a local process pool, or Ray).
+
+Why results do not depend on the worker count: the episode list is cut into rounds of
+`round_size` episodes (a number of the run, not of the machine); every episode of a round sees the
+memory as it was at the start of the round, its seed comes from (suite, task, init state, base
+seed) alone, and after the round the memory deltas are merged in episode order. Workers only
+change how fast a round finishes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sct_core.config import MODULES, config_from_dict
+from sct_core.envs.base import make_env
+from sct_core.evaluation.results import ResultsStore, result_to_json
+from sct_core.memory import ExperienceMemory
+from sct_core.records import EpisodeResult
+
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """Everything a worker needs to run one episode (plain values: it crosses process borders)."""
+
+    row: str  # the table row it belongs to ("none", "all", "quality_threshold=0.75", "warmup")
+    index: int  # position in the row's episode order (fixes the merge order)
+    env: str
+    suite: str
+    task_id: int
+    init_state: int
+    seed: int
+    protocol: str
+    config: dict  # SCTConfig as `config_to_dict`
+    policy: str = "scripted"
+    policy_kwargs: tuple = ()  # sorted (name, value) pairs
+    env_kwargs: tuple = ()
+    max_steps: int | None = None
+    record: str = "none"  # all | failures | none
+    record_dir: str = "recordings"
+
+    @property
+    def task_key(self) -> str:
+        return f"{self.suite}/{self.task_id}"
+
+    @property
+    def episode_id(self) -> str:
+        row = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.row)
+        return (
+            f"{self.env}-{self.suite}-t{self.task_id}-i{self.init_state}-{row}-{self.protocol}-s{self.seed}"
+        )
+
+
+# Per-process caches: a worker builds each env (renderer, ~0.3 s) and policy once and reuses it.
+_ENVS: dict = {}
+_POLICIES: dict = {}
+
+
+def make_policy(name: str, action_spec, **kwargs):
+    """`sct_core.policies.factory.make_policy` when it exists; the scripted stand-in otherwise."""
+    try:
+        from sct_core.policies.factory import make_policy as factory
+    except ImportError:
+        factory = None
+    if factory is not None:
+        return factory(name, action_spec, **kwargs)
+    if name != "scripted":
+        raise ValueError(f"policy {name!r} needs sct_core.policies.factory; only 'scripted' is built in")
+    from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
+
+    return ScriptedPolicy(action_spec, ScriptedPolicyConfig.default())
+
+
+def env_for(env: str, suite: str, env_kwargs: tuple = ()):
+    """This process's env for (env, suite, kwargs), built on first use."""
+    key = (env, suite, env_kwargs)
+    if key not in _ENVS:
+        _ENVS[key] = make_env(env, suite, **dict(env_kwargs))
+    return _ENVS[key]
+
+
+def _policy(job: EpisodeJob, env):
+    key = (job.policy, job.policy_kwargs, job.env, job.suite)
+    if key not in _POLICIES:
+        _POLICIES[key] = make_policy(job.policy, env.action_spec, **dict(job.policy_kwargs))
+    return _POLICIES[key]
+
+
+def _recorder(job: EpisodeJob):
+    from sct_core.recording import EpisodeRecorder
+
+    return EpisodeRecorder(directory=Path(job.record_dir), mode=job.record)
+
+
+def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, ExperienceMemory]:
+    """Run one episode in this process. Never raises: set-up failures become outcome "error"."""
+    from sct_core.controller import SCTController
+    from sct_core.features import features_for
+    from sct_core.runner import Episode
+
+    try:
+        cfg = config_from_dict(job.config)
+        env = env_for(job.env, job.suite, job.env_kwargs)
+        policy = _policy(job, env)
+        controller = SCTController(cfg, memory, features_for(policy, cfg), env.action_spec)
+        observers = [_recorder(job)] if job.record != "none" else []
+        episode = Episode(
+            env,
+            policy,
+            controller,
+            job.task_id,
+            job.init_state,
+            job.seed,
+            job.protocol,
+            observers=observers,
+            env_name=job.env,
+            episode_id=job.episode_id,
+            max_steps=job.max_steps,
+            meta_extra={"row": job.row},
+        )
+    except Exception as exc:  # noqa: BLE001 - a broken set-up is one failed episode, not a dead run
+        return _setup_error(job, f"setup: {type(exc).__name__}: {exc}"), ExperienceMemory()
+    if episode.start() is not None:
+        while not episode.done:
+            episode.step()
+    return episode.result, episode.memory_delta()
+
+
+def _setup_error(job: EpisodeJob, message: str) -> EpisodeResult:
+    modules = {switches: name for name, switches in MODULES.items()}
+    return EpisodeResult(
+        episode_id=job.episode_id,
+        env=job.env,
+        suite=job.suite,
+        task_id=job.task_id,
+        init_state=job.init_state,
+        seed=job.seed,
+        protocol=job.protocol,
+        modules=modules.get((job.config.get("module_ab"), job.config.get("module_c")), "?"),
+        outcome="error",
+        steps=0,
+        self_stopped=False,
+        early_stop=False,
+        gate_activated=False,
+        perturbed_steps=0,
+        wall_time_s=0.0,
+        error=message,
+        config=job.config,
+    )
+
+
+def task_subset(memory: ExperienceMemory, key: str) -> ExperienceMemory:
+    """Only what an episode of task `key` can use (keeps what is shipped to workers small)."""
+    sub = ExperienceMemory(memory.capacity_steps_per_task, memory.capacity_images_per_task)
+    sub.extend(key, memory.features(key), memory.actions(key))
+    sub.add_images(key, memory.success_images(key))
+    return sub
+
+
+# -- backends ----------------------------------------------------------------------------------
+Output = tuple[EpisodeResult, ExperienceMemory]
+
+
+class InlineBackend:
+    """Runs episodes one after another in this process (workers = 1)."""
+
+    def run(self, items: Sequence[tuple[EpisodeJob, ExperienceMemory]]) -> Iterator[tuple[int, Output]]:
+        for i, (job, mem) in enumerate(items):
+            yield i, run_job(job, mem)
+
+    def close(self) -> None:
+        pass
+
+
+class PoolBackend:
+    """A pool of `workers` spawned processes (spawn: no MuJoCo/EGL state is forked)."""
+
+    def __init__(self, workers: int) -> None:
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def run(self, items: Sequence[tuple[EpisodeJob, ExperienceMemory]]) -> Iterator[tuple[int, Output]]:
+        futures = {self._pool.submit(run_job, job, mem): i for i, (job, mem) in enumerate(items)}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield futures[fut], fut.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(cancel_futures=True)
+
+
+class RayBackend:
+    """The same rounds as Ray tasks: `ray.init()` locally (num_cpus = workers) or `address`."""
+
+    def __init__(self, workers: int, address: str | None = None) -> None:
+        import ray
+
+        self._ray = ray
+        self._owns = not ray.is_initialized()
+        if self._owns:
+            env = {"env_vars": {k: v for k, v in os.environ.items() if k in _FORWARD_ENV}}
+            if address:
+                ray.init(address=address, runtime_env=env, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
+        self._task = ray.remote(num_cpus=1)(run_job)
+
+    def run(self, items: Sequence[tuple[EpisodeJob, ExperienceMemory]]) -> Iterator[tuple[int, Output]]:
+        refs = {self._task.remote(job, mem): i for i, (job, mem) in enumerate(items)}
+        pending = list(refs)
+        while pending:
+            done, pending = self._ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield refs[ref], self._ray.get(ref)
+
+    def close(self) -> None:
+        if self._owns:
+            self._ray.shutdown()
+
+
+_FORWARD_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")
+
+
+def make_backend(backend: str, workers: int, ray_address: str | None = None):
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if backend == "ray":
+        return RayBackend(workers, ray_address)
+    return InlineBackend() if workers == 1 else PoolBackend(workers)
+
+
+# -- rounds ------------------------------------------------------------------------------------
+@dataclass
+class RowRun:
+    """Runs one table row's episodes in fixed rounds, with resume (see `results.ResultsStore`)."""
+
+    row: str
+    jobs: Sequence[EpisodeJob]
+    store: ResultsStore
+    round_size: int
+    frozen: bool = False  # memory not updated from this row's successes
+    extra: dict = field(default_factory=dict)  # copied into every JSONL line (e.g. the sweep value)
+
+    def run(
+        self, memory: ExperienceMemory, backend, on_result: Callable[[dict], None] = lambda r: None
+    ) -> ExperienceMemory:
+        if self.round_size < 1:
+            raise ValueError(f"round_size must be >= 1, got {self.round_size}")
+        rounds_done, saved = self.store.load_checkpoint(self.row)
+        memory = saved if saved is not None else memory
+        done = {e["episode_id"]: e for e in self.store.read_episodes() if e.get("row") == self.row}
+        chunks = [self.jobs[i : i + self.round_size] for i in range(0, len(self.jobs), self.round_size)]
+        for r, chunk in enumerate(chunks):
+            if r < rounds_done:
+                continue
+            deltas: dict[str, ExperienceMemory] = {}
+            todo = []
+            for job in chunk:
+                prev = done.get(job.episode_id)
+                delta = self.store.load_pending(job.episode_id) if prev is not None else None
+                if prev is not None and (self.frozen or prev["outcome"] != "success" or delta is not None):
+                    deltas[job.episode_id] = delta or ExperienceMemory()
+                    on_result(prev)
+                else:
+                    todo.append(job)
+            items = [(job, task_subset(memory, job.task_key)) for job in todo]
+            for i, (result, delta) in backend.run(items):
+                job = todo[i]
+                line = result_to_json(result, row=self.row, round=r, index=job.index, **self.extra)
+                if not self.frozen and delta.tasks():
+                    self.store.save_pending(job.episode_id, delta)
+                self.store.append_episode(line)
+                deltas[job.episode_id] = delta
+                on_result(line)
+            if not self.frozen:
+                for job in chunk:  # episode order, whatever order they finished in
+                    memory.merge(deltas[job.episode_id])
+            self.store.save_checkpoint(self.row, r + 1, memory)
+            self.store.drop_pending(job.episode_id for job in chunk)
+        return memory
+
+
+def latest_per_episode(episodes: list[dict]) -> list[dict]:
+    """One line per (row, episode id), the last one written (a re-run after a lost delta wins)."""
+    latest: dict[tuple, dict] = {}
+    for e in episodes:
+        latest[(e.get("row"), e["episode_id"])] = e
+    return list(latest.values())

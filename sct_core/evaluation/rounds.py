@@ -20,6 +20,7 @@ from sct_core.config import MODULES, config_from_dict
 from sct_core.envs.base import make_env
 from sct_core.evaluation.results import ResultsStore, result_to_json
 from sct_core.memory import ExperienceMemory
+from sct_core.policies.factory import make_policy
 from sct_core.records import EpisodeResult
 
 BACKENDS = ("local", "ray")
@@ -60,21 +61,6 @@ class EpisodeJob:
 # Per-process caches: a worker builds each env (renderer, ~0.3 s) and policy once and reuses it.
 _ENVS: dict = {}
 _POLICIES: dict = {}
-
-
-def make_policy(name: str, action_spec, **kwargs):
-    """`sct_core.policies.factory.make_policy` when it exists; the scripted stand-in otherwise."""
-    try:
-        from sct_core.policies.factory import make_policy as factory
-    except ImportError:
-        factory = None
-    if factory is not None:
-        return factory(name, action_spec, **kwargs)
-    if name != "scripted":
-        raise ValueError(f"policy {name!r} needs sct_core.policies.factory; only 'scripted' is built in")
-    from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
-
-    return ScriptedPolicy(action_spec, ScriptedPolicyConfig.default())
 
 
 def env_for(env: str, suite: str, env_kwargs: tuple = ()):

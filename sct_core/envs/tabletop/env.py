@@ -1,0 +1,268 @@
+"""`TabletopEnv`: the embedded MuJoCo benchmark behind the `Env` protocol.
+
+One MuJoCo model per suite holds every object of the suite; a reset lays them out for the task and
+the init state (seeded noise around the task's nominal layout), so one `mujoco.Renderer` serves
+every episode. Actions follow `sct_core.envs.base` (robosuite OSC_POSE deltas at 20 Hz).
+"""
+
+from __future__ import annotations
+
+import atexit
+import weakref
+
+import mujoco
+import numpy as np
+
+from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
+from sct_core.envs.tabletop import predicates as P
+from sct_core.envs.tabletop.robot import FINGER_OPEN, HOME_QPOS, ArmController
+from sct_core.envs.tabletop.rotations import yaw_quat
+from sct_core.envs.tabletop.scene import (
+    CAMERAS,
+    TABLE_Z,
+    TIMESTEP,
+    build_model,
+    close_renderer,
+    configure_scene,
+)
+from sct_core.envs.tabletop.suites import SUITE_NAMES, get_suite
+
+CONTROL_DT = 0.05  # 20 Hz
+SUBSTEPS = round(CONTROL_DT / TIMESTEP)
+POS_SCALE = 0.03  # metres per unit action per step
+ROT_SCALE = 0.3  # radians per unit action per step
+SETTLE_STEPS = 60  # physics steps after a reset so that contacts come to rest
+
+
+_LIVE: weakref.WeakSet = weakref.WeakSet()
+
+
+def _close_all() -> None:
+    for env in list(_LIVE):
+        env.close()
+
+
+class TabletopEnv:
+    """One suite of the embedded benchmark (see the module docstring)."""
+
+    def __init__(
+        self,
+        suite: str,
+        image_size: int = 224,
+        cameras: tuple[str, ...] = CAMERAS,
+        render_quality: str = "fast",
+        seed_offset: int = 0,
+    ):
+        self._def = get_suite(suite)
+        if not isinstance(image_size, int) or not 16 <= image_size <= 640:
+            raise ValueError(f"image_size must be an int in [16, 640], got {image_size!r}")
+        cameras = tuple(cameras)
+        bad = [c for c in cameras if c not in CAMERAS]
+        if bad or not cameras:
+            raise ValueError(f"cameras must be a non-empty subset of {CAMERAS}, got {cameras!r}")
+        if not isinstance(seed_offset, int) or seed_offset < 0:
+            raise ValueError(f"seed_offset must be a non-negative int, got {seed_offset!r}")
+        self.suite = suite
+        self.camera_names = cameras
+        self.image_size = image_size
+        self.render_quality = render_quality
+        self.seed_offset = seed_offset
+        self.action_spec = ActionSpec(
+            low=-np.ones(7), high=np.ones(7), pos_scale=POS_SCALE, rot_scale=ROT_SCALE, control_dt=CONTROL_DT
+        )
+        self._model = build_model(self._def.objects, render_quality)
+        self._data = mujoco.MjData(self._model)
+        self._arm = ArmController(self._model)
+        self._renderer = mujoco.Renderer(self._model, image_size, image_size)
+        if not _LIVE:
+            # Registered after mujoco's own eglTerminate hook, so it runs first (atexit is LIFO).
+            atexit.register(_close_all)
+        _LIVE.add(self)
+        self._objects = {o.name: o for o in self._def.objects}
+        self._body = {n: self._model.body(n).id for n in self._objects}
+        self._geoms = {n: P.body_geoms(self._model, b) for n, b in self._body.items()}
+        self._free = {
+            n: self._model.joint(f"{n}_free").qposadr[0] for n, o in self._objects.items() if o.movable
+        }
+        self._drawers = {
+            n: (self._model.joint(f"{n}_slide").qposadr[0], self._model.site(f"{n}_handle").id)
+            for n, o in self._objects.items()
+            if o.kind == "cabinet"
+        }
+        self._tasks = [
+            TaskSpec(
+                suite=suite,
+                task_id=i,
+                name=t.name,
+                instruction=t.instruction,
+                max_steps=self._def.max_steps,
+                num_init_states=self._def.num_init_states,
+                subgoals=t.subgoals,
+            )
+            for i, t in enumerate(self._def.tasks)
+        ]
+        self._task: TaskSpec | None = None
+        self._step = 0
+        self._clipped = 0
+
+    # --- Env protocol -------------------------------------------------------------------------
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self._model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        return self._data
+
+    @property
+    def clipped_actions(self) -> int:
+        return self._clipped
+
+    @property
+    def task(self) -> TaskSpec | None:
+        return self._task
+
+    def tasks(self) -> list[TaskSpec]:
+        return list(self._tasks)
+
+    def reset(self, task_id: int, init_state: int) -> Observation:
+        n = len(self._tasks)
+        if not isinstance(task_id, (int, np.integer)) or not 0 <= task_id < n:
+            raise ValueError(f"task_id must be in 0..{n - 1} for suite {self.suite!r}, got {task_id!r}")
+        k = self._def.num_init_states
+        if not isinstance(init_state, (int, np.integer)) or not 0 <= init_state < k:
+            raise ValueError(f"init_state must be in 0..{k - 1}, got {init_state!r}")
+        self._task = self._tasks[int(task_id)]
+        m, d = self._model, self._data
+        mujoco.mj_resetData(m, d)
+        rng = np.random.default_rng(
+            [SUITE_NAMES.index(self.suite), int(task_id), int(init_state), self.seed_offset]
+        )
+        self._lay_out(self._def.tasks[int(task_id)], rng)
+        d.qpos[self._arm.qpos_ids] = HOME_QPOS + rng.uniform(-0.03, 0.03, 7)
+        d.qpos[self._arm.finger_qpos] = FINGER_OPEN
+        d.ctrl[self._arm.arm_act] = d.qpos[self._arm.qpos_ids]
+        d.ctrl[self._arm.finger_act] = FINGER_OPEN
+        mujoco.mj_forward(m, d)
+        for _ in range(SETTLE_STEPS):
+            mujoco.mj_step(m, d)
+        d.time = 0.0
+        self._step = 0
+        self._clipped = 0
+        return self._observe()
+
+    def step(self, action: np.ndarray) -> Observation:
+        if self._task is None:
+            raise RuntimeError("call reset(task_id, init_state) before step()")
+        a = validate_action(action)
+        clipped = np.clip(a, self.action_spec.low, self.action_spec.high)
+        self._clipped += int(np.any(clipped != a))
+        self._arm.apply(self._data, clipped[:3] * POS_SCALE, clipped[3:6] * ROT_SCALE, float(clipped[6]))
+        for _ in range(SUBSTEPS):
+            mujoco.mj_step(self._model, self._data)
+        self._step += 1
+        return self._observe()
+
+    def goal_holds(self) -> bool:
+        if self._task is None:
+            raise RuntimeError("call reset(task_id, init_state) before goal_holds()")
+        return all(self.subgoal_holds(g.predicate, g.args) for g in self._task.subgoals)
+
+    def render(self, camera: str) -> np.ndarray:
+        if camera not in CAMERAS:
+            raise ValueError(f"camera must be one of {CAMERAS}, got {camera!r}")
+        if self._renderer is None:
+            raise RuntimeError("render() after close()")
+        self._renderer.update_scene(self._data, camera=camera)
+        configure_scene(self._renderer, self.render_quality)
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            close_renderer(self._renderer)
+            self._renderer = None
+
+    def __del__(self) -> None:
+        # Runs before the renderer's own __del__, which would free GL objects in the wrong context.
+        if getattr(self, "_renderer", None) is not None:
+            try:
+                self.close()
+            except Exception:  # interpreter shutdown: EGL may already be gone
+                pass
+
+    # --- helpers ------------------------------------------------------------------------------
+    def box(self, name: str) -> P.Box:
+        """World bounding box of one object's collision geoms."""
+        return P.body_box(self._model, self._data, self._geoms[name])
+
+    def drawer_joint(self, name: str) -> float:
+        return float(self._data.qpos[self._drawers[name][0]])
+
+    def subgoal_holds(self, predicate: str, args: tuple[str, ...]) -> bool:
+        """Evaluate one goal predicate on the current state (see `predicates`)."""
+        if predicate == "on":
+            touch = P.touching(self._model, self._data, self._body[args[0]], self._body[args[1]])
+            return P.on(self.box(args[0]), self.box(args[1]), touch)
+        if predicate == "in":
+            return P.inside(self.box(args[0]), self.box(args[1]))
+        if predicate == "at":
+            return P.at(self.box(args[0]), self.box(args[1]), TABLE_Z)
+        if predicate == "open":
+            return P.is_open(self.drawer_joint(args[0]))
+        if predicate == "close":
+            return P.is_closed(self.drawer_joint(args[0]))
+        raise ValueError(f"unknown predicate {predicate!r}; choose one of {P.PREDICATES}")
+
+    def place(self, name: str, pos: np.ndarray, quat: np.ndarray | None = None) -> None:
+        """Teleport an object (free or fixed) to pos/quat wxyz; call mj_forward to see the effect."""
+        quat = np.array([1.0, 0.0, 0.0, 0.0]) if quat is None else quat
+        if name in self._free:
+            adr = self._free[name]
+            self._data.qpos[adr : adr + 3] = pos
+            self._data.qpos[adr + 3 : adr + 7] = quat
+            dof = self._model.jnt_dofadr[self._model.body_jntadr[self._body[name]]]
+            self._data.qvel[dof : dof + 6] = 0.0
+        else:
+            self._model.body_pos[self._body[name]] = pos
+            self._model.body_quat[self._body[name]] = quat
+
+    def _lay_out(self, task, rng: np.random.Generator) -> None:
+        tops: dict[str, float] = {}
+        for p in task.layout:  # placements on top of others come after their base
+            o = self._objects[p.name]
+            noise = rng.uniform(-task.jitter, task.jitter, 2) if o.movable else np.zeros(2)
+            yaw = p.yaw + (rng.uniform(-task.yaw_jitter, task.yaw_jitter) if o.kind == "box" else 0.0)
+            base = tops[p.on] if p.on else TABLE_Z
+            z = base + o.half_height + (0.001 if o.movable else 0.0)
+            tops[p.name] = z + o.half_height
+            self.place(p.name, np.array([p.x + noise[0], p.y + noise[1], z]), yaw_quat(yaw))
+        for adr, _ in self._drawers.values():
+            self._data.qpos[adr] = task.drawer
+
+    def privileged(self) -> dict[str, np.ndarray]:
+        """Simulator state for the scripted policy (contract in `sct_core.policies.scripted`)."""
+        out: dict[str, np.ndarray] = {"table_z": np.array([TABLE_Z])}
+        for name, body in self._body.items():
+            b = self.box(name)
+            out[f"{name}_pos"] = b.centre
+            out[f"{name}_half_size"] = b.half
+            out[f"{name}_quat"] = self._data.xquat[body].copy()
+        for name, (adr, site) in self._drawers.items():
+            out[f"{name}_handle_pos"] = self._data.site_xpos[site].copy()
+            out[f"{name}_joint"] = np.array([self._data.qpos[adr]])
+        return out
+
+    def _observe(self) -> Observation:
+        pos, mat = self._arm.eef_pose(self._data)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, mat.reshape(9))
+        return Observation(
+            images={c: self.render(c) for c in self.camera_names},
+            eef_pos=pos,
+            eef_quat=quat,
+            gripper=self._arm.gripper_opening(self._data),
+            instruction=self._task.instruction if self._task else "",
+            step=self._step,
+            sim_time=float(self._data.time),
+            privileged=self.privileged(),
+        )

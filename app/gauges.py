@@ -124,22 +124,14 @@ def render_html(rows: list[Gauge], badge_list: list[tuple[str, str]], headline: 
 
 class GaugesView:
     def __init__(self, server: viser.ViserServer):
-        gui = server.gui
-        self.html = gui.add_html(render_html([], [], "no episode yet"))
-        self.step = gui.add_number("Step", 0, step=1, disabled=True)
-        self.quality = gui.add_number("Quality", 0.0, step=0.001, disabled=True)
-        self.best_score = gui.add_number("S_max", 0.0, step=0.001, disabled=True)
+        self.html = server.gui.add_html(render_html([], [], "no episode yet"))
+        # A plain field as well: the step counter tests and scripts read back.
+        self.step = server.gui.add_number("Step", 0, step=1, disabled=True)
 
     def update(self, record: StepRecord, max_steps: int, headline: str) -> None:
         self.html.content = render_html(gauge_rows(record, max_steps), badges(record), headline)
         self.step.value = record.step + 1
-        if record.scores is not None:
-            self.quality.value = round(float(record.scores.quality), 3)
-        if record.termination is not None and math.isfinite(record.termination.best_score):
-            self.best_score.value = round(float(record.termination.best_score), 3)
 
     def clear(self, headline: str) -> None:
         self.html.content = render_html([], [], headline)
         self.step.value = 0
-        self.quality.value = 0.0
-        self.best_score.value = 0.0

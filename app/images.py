@@ -1,71 +1,97 @@
-"""Camera image next to the top-3 nearest success memories (paper Sec. 2.3) with their scores."""
+"""Camera image next to the top-3 nearest success memories (paper Sec. 2.3) with their scores.
+
+All four go into one composite picture (camera on the left, a 2x2 grid on the right: three
+memories and a tile with S_max against τ) so the narrow side panel shows them at a glance and the
+browser decodes one image per step instead of four.
+"""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import viser
 
 from sct_core.records import TerminationDiagnostics
 
 TOP_K = 3
-THUMB = 112  # memory thumbnails are shown at half the camera size
+SIDE = 224  # camera tile; memory tiles are half of it
+TILE = SIDE // 2
+EMPTY = 225  # light grey where there is nothing to show
 
 
-def placeholder(size: int) -> np.ndarray:
-    """A light grey tile shown where there is no memory match yet."""
-    return np.full((size, size, 3), 225, dtype=np.uint8)
-
-
-def match_caption(rank: int, memory_index: int, score: float, tau: float) -> str:
-    verdict = "above τ" if score > tau else "below τ"
-    return f"#{rank + 1} memory {memory_index}: S = {score:.3f} ({verdict})"
-
-
-def thumbnail(image: np.ndarray, size: int = THUMB) -> np.ndarray:
-    """Nearest-neighbour downscale to at most `size` px on the long side (cheap, no dependency)."""
+def fit(image: np.ndarray, size: int) -> np.ndarray:
+    """Any HxW(x3) uint8 image -> size x size x 3 (area resize; grayscale repeated)."""
     img = np.asarray(image)
     if img.ndim == 2:
         img = np.repeat(img[:, :, None], 3, axis=2)
-    step = max(1, int(np.ceil(max(img.shape[:2]) / size)))
-    return np.ascontiguousarray(img[::step, ::step, :3]).astype(np.uint8)
+    img = np.ascontiguousarray(img[:, :, :3]).astype(np.uint8)
+    if img.shape[:2] != (size, size):
+        img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+    return img
+
+
+def _caption(tile: np.ndarray, text: str, color=(255, 255, 255)) -> None:
+    """White text on a dark strip at the bottom of a tile (in place)."""
+    h = tile.shape[0]
+    tile[h - 16 :, :] = (tile[h - 16 :, :] * 0.35).astype(np.uint8)
+    cv2.putText(tile, text, (3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.36, color, 1, cv2.LINE_AA)
+
+
+def composite(camera: np.ndarray | None, diag: TerminationDiagnostics | None) -> np.ndarray:
+    """The 448x224 picture: camera | (#1 #2 / #3 S_max-vs-τ)."""
+    out = np.full((SIDE, 2 * SIDE, 3), EMPTY, np.uint8)
+    if camera is not None:
+        out[:, :SIDE] = fit(camera, SIDE)
+    top = tuple(diag.top) if diag is not None else ()
+    images = tuple(diag.top_images) if diag is not None else ()
+    for k in range(TOP_K):
+        r, c = divmod(k, 2)
+        tile = out[r * TILE : (r + 1) * TILE, SIDE + c * TILE : SIDE + (c + 1) * TILE]
+        if k < len(top) and k < len(images):
+            tile[:] = fit(images[k], TILE)
+            _caption(tile, f"#{k + 1} S={float(top[k][1]):.3f}")
+        else:
+            _caption(tile, f"#{k + 1} none")
+    info = out[TILE:, SIDE + TILE :]
+    info[:] = 250
+    lines = ["module C off" if diag is None else f"S_max {float(diag.best_score):.3f}"]
+    if diag is not None:
+        lines.append(f"tau   {float(diag.threshold):.3f}")
+        stop = np.isfinite(diag.best_score) and diag.best_score > diag.threshold
+        lines.append("-> stop" if stop else "-> go on")
+    for i, line in enumerate(lines):
+        cv2.putText(
+            info, line, (6, 30 + 24 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (40, 40, 40), 1, cv2.LINE_AA
+        )
+    return out
+
+
+def match_lines(diag: TerminationDiagnostics | None) -> str:
+    """Markdown list of the matches with exact scores (the picture shows rounded ones)."""
+    if diag is None:
+        return "Nearest success memories: module C is off or the episode is too young."
+    if not diag.top:
+        return "Nearest success memories: none stored for this task (warm up the memory)."
+    rows = [
+        f"#{k + 1} memory {int(i)}: S = {float(s):.4f} ({'above' if s > diag.threshold else 'below'} τ)"
+        for k, (i, s) in enumerate(diag.top)
+    ]
+    return "Nearest success memories:  \n" + "  \n".join(rows)
 
 
 class ImagesView:
-    """The camera feed and the memory matches; re-encodes a thumbnail only when its match changes."""
-
     def __init__(self, server: viser.ViserServer, camera: str = "agentview"):
         self.camera = camera
-        gui = server.gui
-        self.camera_image = gui.add_image(placeholder(224), label=f"camera: {camera}", format="jpeg")
-        self.caption = gui.add_markdown("**Nearest success memories** (termination, Pearson)")
-        self.matches = [
-            gui.add_image(placeholder(THUMB), label=f"#{k + 1}: no match yet", format="jpeg")
-            for k in range(TOP_K)
-        ]
-        self._shown: list[int] = [-1] * TOP_K
+        self.image = server.gui.add_image(
+            composite(None, None), label=f"camera ({camera}) · top-3 success memories", format="jpeg"
+        )
+        self.caption = server.gui.add_markdown(match_lines(None))
+        self._camera_frame: np.ndarray | None = None
 
-    def set_camera(self, images: dict[str, np.ndarray]) -> None:
-        image = images.get(self.camera)
-        if image is None and images:
-            self.camera, image = next(iter(images.items()))
-            self.camera_image.label = f"camera: {self.camera}"
-        if image is not None:
-            self.camera_image.image = image
-
-    def set_matches(self, diag: TerminationDiagnostics | None) -> None:
-        top = tuple(diag.top) if diag is not None else ()
-        images = tuple(diag.top_images) if diag is not None else ()
-        for k, handle in enumerate(self.matches):
-            if k < len(top):
-                index, score = top[k]
-                handle.label = match_caption(k, int(index), float(score), float(diag.threshold))
-                if self._shown[k] != int(index) and k < len(images):
-                    handle.image = thumbnail(images[k])
-                    self._shown[k] = int(index)
-            else:
-                # viser skips unchanged properties, so re-assigning the label each step is free.
-                why = "no match" if diag is not None else "module C off or too early"
-                handle.label = f"#{k + 1}: {why}"
-                if self._shown[k] != -1:
-                    handle.image = placeholder(THUMB)
-                    self._shown[k] = -1
+    def update(self, images: dict[str, np.ndarray], diag: TerminationDiagnostics | None) -> None:
+        frame = images.get(self.camera)
+        if frame is None and images:  # a policy/env without that camera: show the first one
+            frame = next(iter(images.values()))
+        self._camera_frame = frame
+        self.image.image = composite(frame, diag)
+        self.caption.content = match_lines(diag)

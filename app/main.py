@@ -38,6 +38,10 @@ class AppConfig:
     """Policy: the scripted stand-in, a local OpenVLA checkpoint, or a remote OpenVLA-protocol server."""
     url: str | None = None
     """Server URL for --policy remote (e.g. http://gpu-box:8000)."""
+    checkpoint: Path | None = None
+    """Local OpenVLA checkpoint folder for --policy openvla."""
+    unnorm_key: str | None = None
+    """OpenVLA action un-normalisation key (e.g. libero_spatial) for openvla / remote."""
     host: str = "127.0.0.1"
     """Interface to serve the page on (127.0.0.1: this machine only)."""
     port: int = 8080
@@ -67,12 +71,17 @@ class AppConfig:
             raise ValueError(f"port must be in [0, 65535], got {self.port}")
         if self.policy == "remote" and not self.url:
             raise ValueError("--policy remote needs --url (the OpenVLA-protocol server)")
+        if self.policy == "openvla" and self.checkpoint is None:
+            raise ValueError("--policy openvla needs --checkpoint (a local OpenVLA checkpoint folder)")
 
 
 def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
     """Build page, view and session on `server` and open the first episode (paused)."""
     sct = with_modules(cfg.sct, cfg.modules)
-    options = SessionOptions(cfg.env, cfg.policy, cfg.url, cfg.memory, cfg.warmup_episodes, cfg.learn_online)
+    policy_kwargs = {"url": cfg.url, "checkpoint_dir": cfg.checkpoint, "unnorm_key": cfg.unnorm_key}
+    options = SessionOptions(
+        cfg.env, cfg.policy, policy_kwargs, cfg.memory, cfg.warmup_episodes, cfg.learn_online
+    )
     choice = EpisodeChoice(cfg.suite, cfg.task, cfg.init_state, cfg.seed, cfg.protocol)
     session = Session(options, choice, sct, build_recorder(cfg.record, cfg.record_dir), cfg.record)
     page = build_page(server, session, sct, suites_for(cfg.env), cfg.suite)
@@ -85,7 +94,6 @@ def main(argv: list[str], prog: str) -> int:
     cfg = tyro.cli(AppConfig, args=argv, prog=prog)
     server = viser.ViserServer(host=cfg.host, port=cfg.port, label="vla-sct", verbose=False)
     session = create_app(server, cfg)
-    session.start()
     if cfg.warmup_episodes > 0 and session.needs_warm_up():
         session.request_warm_up()
     print(f"vla-sct app: open http://{cfg.host}:{server.get_port()}  (Ctrl+C to quit)", flush=True)

@@ -2,15 +2,20 @@
 worker thread that runs everything that touches physics or drawing (play loop, steps, resets,
 warm-up) in order. GUI callbacks only enqueue work or change the config under the lock, so a
 slider never races a step: a change lands between two steps and applies from the next one.
+
+One thread also because the env's offscreen OpenGL (EGL) context is bound to the thread that made
+it: methods marked `@on_worker` run on the worker even when called from elsewhere (tests, main).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import queue
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,7 +54,7 @@ class EpisodeChoice:
 class SessionOptions:
     env_name: str = "embedded"
     policy: str = "scripted"
-    url: str | None = None
+    policy_kwargs: dict = dataclasses.field(default_factory=dict)  # url, checkpoint_dir, unnorm_key
     memory_path: Path | None = None  # None: one default file per suite (see wiring)
     warmup_episodes: int = 4
     learn_online: bool = False  # off: a re-run sees the same memory, so only the settings differ
@@ -57,6 +62,18 @@ class SessionOptions:
     def __post_init__(self) -> None:
         if isinstance(self.warmup_episodes, bool) or self.warmup_episodes < 0:
             raise ValueError(f"warmup_episodes must be >= 0, got {self.warmup_episodes!r}")
+
+
+def on_worker(method):
+    """Run the method on the session's worker thread and wait for its result (or exception)."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        if threading.current_thread() is self._worker:
+            return method(self, *args, **kwargs)
+        return self._call(lambda: method(self, *args, **kwargs))
+
+    return wrapper
 
 
 def memory_summary(memory: ExperienceMemory, key: str, path: Path) -> str:
@@ -93,20 +110,22 @@ class Session:
         self._lock = threading.RLock()
         self._jobs: queue.Queue[Callable[[], None]] = queue.Queue()
         self._closed = threading.Event()
-        self._worker: threading.Thread | None = None
+        self._worker = threading.Thread(target=self._loop, name="vla-sct-session", daemon=True)
+        self._worker.start()
 
     def attach(self, page: Page, view: AppView) -> None:
         self.page, self.view = page, view
 
     # -- synchronous operations (worker thread or tests) ----------------------------------------
 
+    @on_worker
     def open(self) -> None:
         """Build env, policy, controller and memory for `choice.suite`; start a paused episode."""
         with self._lock:
             if self.env is not None:
                 self.env.close()
             self.env = build_env(self.options.env_name, self.choice.suite)
-            self.policy = build_policy(self.options.policy, self.env, self.options.url)
+            self.policy = build_policy(self.options.policy, self.env, **self.options.policy_kwargs)
             self.memory_path = self.options.memory_path or default_memory_path(
                 self.options.env_name, self.choice.suite
             )
@@ -115,6 +134,7 @@ class Session:
             self._show_memory(note)
             self.start_episode()
 
+    @on_worker
     def start_episode(self) -> None:
         """A fresh episode for the current choice and config, paused before its first step."""
         with self._lock:
@@ -141,6 +161,7 @@ class Session:
             if self.episode.done:
                 self._finish()
 
+    @on_worker
     def step(self) -> StepRecord | None:
         """One control step of the current episode (None when it is finished)."""
         with self._lock:
@@ -152,17 +173,20 @@ class Session:
                 self._finish()
             return record
 
+    @on_worker
     def run_to_end(self) -> EpisodeResult:
         while self.step() is not None:
             pass
         return self.episode.result
 
+    @on_worker
     def rerun(self) -> None:
         """Same initial state and seed with the current settings; the old path stays for comparison."""
         with self._lock:
             self.view.show_previous_run()
             self.start_episode()
 
+    @on_worker
     def choose(self, **changes) -> None:
         """Switch suite / task / initial state / seed / protocol and start that episode paused."""
         with self._lock:
@@ -185,6 +209,7 @@ class Session:
                 self.controller.update_config(self.config)
             return self.config
 
+    @on_worker
     def warm_up(self, episodes: int | None = None) -> int:
         """Fill the memory for the current task from bare-policy episodes on initial states
         disjoint from the chosen one (counting down from the last); returns the successes."""
@@ -212,12 +237,14 @@ class Session:
             self.start_episode()  # the env was used by the warm-up: begin the chosen episode again
             return successes
 
+    @on_worker
     def clear_memory(self) -> None:
         with self._lock:
             self.memory = ExperienceMemory()
             self.controller.set_memory(self.memory)
             self._show_memory("cleared (the file is kept until the next warm-up)")
 
+    @on_worker
     def reload_memory(self) -> None:
         with self._lock:
             self.memory, note = load_memory(self.memory_path)
@@ -274,11 +301,6 @@ class Session:
 
     # -- worker ---------------------------------------------------------------------------------
 
-    def start(self) -> None:
-        """Start the worker thread (the app; tests may drive the synchronous methods instead)."""
-        self._worker = threading.Thread(target=self._loop, name="vla-sct-session", daemon=True)
-        self._worker.start()
-
     def wait_idle(self, timeout: float = 30.0) -> None:
         """Block until every queued job has run (for tests and benchmarks)."""
         done = threading.Event()
@@ -287,16 +309,35 @@ class Session:
             raise TimeoutError(f"session worker still busy after {timeout} s")
 
     def close(self) -> None:
+        if self._closed.is_set():
+            return
+        self.playing = False
+        self._call(self._close_env)
         self._closed.set()
-        if self._worker is not None:
-            self._worker.join(timeout=10)
-        with self._lock:
-            if self.env is not None:
-                self.env.close()
-                self.env = None
+        self._worker.join(timeout=10)
+
+    def _close_env(self) -> None:
+        if self.env is not None:
+            self.env.close()
+            self.env = None
 
     def _submit(self, job: Callable[[], None]) -> None:
         self._jobs.put(job)
+
+    def _call(self, fn: Callable[[], object]) -> object:
+        """Run `fn` on the worker and return its result, re-raising its exception here."""
+        if self._closed.is_set():
+            raise RuntimeError("the session is closed")
+        future: Future = Future()
+
+        def job() -> None:
+            try:
+                future.set_result(fn())
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                future.set_exception(exc)
+
+        self._submit(job)
+        return future.result()
 
     def _loop(self) -> None:
         next_step = time.perf_counter()

@@ -60,9 +60,7 @@ class AppView:
         self.page.outcome.content = ""
         self.page.gauges.clear(self.headline)
         self.page.plots.update(self.history)
-        images = {name: env.render(name) for name in env.camera_names[:1]}
-        self.page.images.set_camera(images)
-        self.page.images.set_matches(None)
+        self.page.images.update({name: env.render(name) for name in env.camera_names[:1]}, None)
         self.scene.update_bodies(env.data.xpos, env.data.xquat)
 
     def on_step(self, record: StepRecord) -> None:
@@ -75,8 +73,7 @@ class AppView:
                 record.eef_pos, record.original_action, record.lwme.mean if record.lwme else None
             )
             self.page.gauges.update(record, self.max_steps, self.headline)
-            self.page.images.set_camera(record.images)
-            self.page.images.set_matches(record.termination)
+            self.page.images.update(record.images, record.termination)
             now = time.perf_counter()
             if now - self._last_plot >= PLOT_INTERVAL_S:
                 self.page.plots.update(self.history)

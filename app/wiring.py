@@ -15,6 +15,7 @@ from sct_core.envs.base import Env, make_env
 from sct_core.features import ImageFeatures, PolicyFeatures
 from sct_core.memory import ExperienceMemory
 from sct_core.policies.base import Policy
+from sct_core.policies.factory import make_policy
 
 EMBEDDED_SUITES = ("spatial", "object", "goal", "long")
 LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -40,17 +41,9 @@ def build_env(env_name: str, suite: str) -> Env:
     return make_env(env_name, suite, **kwargs)
 
 
-def build_policy(name: str, env: Env, url: str | None = None) -> Policy:
-    """`--policy scripted|openvla|remote` through the shared factory (sct_core.policies.factory)."""
-    try:
-        from sct_core.policies.factory import make_policy
-    except ImportError:  # factory not installed in this checkout: only the scripted policy works
-        if name != "scripted":
-            raise ValueError(f"policy {name!r} needs sct_core.policies.factory, which is missing") from None
-        from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
-
-        return ScriptedPolicy(env.action_spec, ScriptedPolicyConfig.default())
-    kwargs = {"url": url} if url else {}
+def build_policy(name: str, env: Env, **kwargs) -> Policy:
+    """`--policy scripted|openvla|remote` through the shared factory; None-valued options are
+    dropped there, so every flag can be passed unconditionally."""
     return make_policy(name, env.action_spec, **kwargs)
 
 

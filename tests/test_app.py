@@ -15,7 +15,7 @@ import viser
 
 from app.gauges import BAD, GOOD, NEUTRAL, badges, gauge_rows, render_html
 from app.history import History
-from app.images import ImagesView, thumbnail
+from app.images import ImagesView, fit
 from app.scene import EXECUTED, PERTURBED, SceneView, segment_colors, segments
 from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
 from sct_core.trajectory import TrajectoryScores
@@ -146,9 +146,9 @@ def test_history_series_have_gaps_where_nothing_was_computed(model_data):
         h.action_series(7)
 
 
-def test_thumbnail_downscales_and_accepts_grayscale():
-    assert thumbnail(np.zeros((224, 224, 3), np.uint8)).shape == (112, 112, 3)
-    assert thumbnail(np.zeros((64, 64), np.uint8)).shape == (64, 64, 3)
+def test_fit_resizes_and_accepts_grayscale():
+    assert fit(np.zeros((224, 224, 3), np.uint8), 112).shape == (112, 112, 3)
+    assert fit(np.full((64, 64), 9, np.uint8), 112)[5, 5].tolist() == [9, 9, 9]
 
 
 # -- drawing on a real server -----------------------------------------------------------------
@@ -175,15 +175,103 @@ def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     assert view.ensure_model(mujoco.MjModel.from_xml_string(XML))
 
 
-def test_images_show_top_matches_with_scores(server):
+def test_images_composite_camera_and_top_matches(server):
     view = ImagesView(server)
     top_images = tuple(np.full((224, 224, 3), v, np.uint8) for v in (10, 20, 30))
     diag = TerminationDiagnostics(0.99, 4, 0.97, top=((4, 0.99), (1, 0.95), (7, 0.9)), top_images=top_images)
-    view.set_matches(diag)
-    assert view.matches[0].label == "#1 memory 4: S = 0.990 (above τ)"
-    assert view.matches[2].label == "#3 memory 7: S = 0.900 (below τ)"
-    assert view.matches[1].image.shape == (112, 112, 3) and view.matches[1].image[0, 0, 0] == 20
-    view.set_matches(None)
-    assert view.matches[0].label == "#1: module C off or too early"
-    view.set_camera({"agentview": np.full((224, 224, 3), 77, np.uint8)})
-    assert view.camera_image.image[0, 0, 0] == 77
+    view.update({"agentview": np.full((224, 224, 3), 77, np.uint8)}, diag)
+    img = view.image.image
+    assert img.shape == (224, 448, 3)
+    assert img[100, 100, 0] == 77  # camera on the left
+    assert img[50, 224 + 50, 0] == 10 and img[50, 336 + 50, 0] == 20 and img[112 + 50, 224 + 50, 0] == 30
+    assert "#1 memory 4: S = 0.9900 (above τ)" in view.caption.content
+    assert "#3 memory 7: S = 0.9000 (below τ)" in view.caption.content
+    view.update({"agentview": np.zeros((224, 224, 3), np.uint8)}, None)
+    assert "module C is off" in view.caption.content
+    assert view.image.image[50, 224 + 50, 0] == 225  # grey tile: no match shown
+    # no memory for the task yet
+    view.update({}, TerminationDiagnostics(float("nan"), -1, 0.97))
+    assert "none stored" in view.caption.content
+
+
+# -- the real app: embedded benchmark, scripted policy, SCT controller, runner, recorder -------
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    from app.main import AppConfig, create_app
+
+    tmp = tmp_path_factory.mktemp("app")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    cfg = AppConfig(
+        port=0, memory=tmp / "memory.npz", record="all", record_dir=tmp / "rec", warmup_episodes=2
+    )
+    session = create_app(server, cfg)
+    yield session
+    session.close()
+    server.stop()
+
+
+def test_controls_exist_for_every_knob_and_action(app):
+    from sct_core.config import TUNABLES, get_path
+
+    page = app.page
+    assert set(page.knobs.sliders) == {t.path for t in TUNABLES.values()}
+    for path, slider in page.knobs.sliders.items():
+        assert slider.value == get_path(app.config, path)
+    assert page.knobs.module_ab.value and page.knobs.module_c.value
+    assert page.episode.transport.options == ("Play", "Pause", "Step", "Reset")
+    assert page.episode.rerun.label == "Re-run with these settings"
+    assert page.memory.buttons.options == ("Warm up", "Clear", "Reload")
+    assert page.episode.suite.options == ("spatial", "object", "goal", "long")
+    assert page.episode.task.value.startswith("0: ")
+    assert len(page.episode.task.options) == len(app.env.tasks())
+    assert "vla-sct replay" in page.recording.text.content or "No recording" in page.recording.text.content
+    assert app.view.scene.mujoco is not None  # the MuJoCo scene is drawn
+
+
+def test_step_advances_the_episode_and_the_page(app):
+    app.start_episode()
+    assert app.page.gauges.step.value == 0
+    record = app.step()
+    assert record is not None and record.step == 0
+    assert app.page.gauges.step.value == 1
+    assert len(app.view.history) == 1
+    np.testing.assert_allclose(app.view.scene.executed.points[-1, 1], record.eef_pos, atol=1e-6)
+    # the Step button goes through the worker thread
+    app.page.episode.transport.value = "Step"
+    app.wait_idle()
+    assert len(app.episode.records) == 2 and app.page.gauges.step.value == 2
+
+
+def test_slider_change_reaches_the_controller_from_the_next_step(app):
+    app.start_episode()
+    app.step()
+    old = app.controller.config.tau
+    app.page.knobs.sliders["tau"].value = 0.9  # same path as a browser drag (callback runs)
+    assert app.config.tau == 0.9
+    assert app.controller.config.tau == old  # not in the middle of a step
+    record = app.step()
+    assert app.controller.config.tau == 0.9
+    assert any("tau" in event for event in record.events)  # the change is recorded
+    app.page.knobs.module_c.value = False
+    app.step()
+    assert app.controller.config.module_c is False
+    app.page.knobs.module_c.value = True
+    app.page.knobs.sliders["tau"].value = old
+
+
+@pytest.mark.slow
+def test_rerun_reproduces_the_same_trajectory(app):
+    if app.needs_warm_up():
+        assert app.warm_up(2) >= 0
+    app.choose(init_state=1)
+    first = app.run_to_end()
+    path = app.view.history.path()
+    app.rerun()
+    assert app.view.scene.previous.visible  # the old path stays on screen for comparison
+    second = app.run_to_end()
+    np.testing.assert_array_equal(app.view.history.path(), path)
+    assert (first.outcome, first.steps) == (second.outcome, second.steps)
+    # a changed setting can change the run; the recording of each episode is on disk
+    assert app.recorder.path is None or app.recorder.path.exists()

@@ -1,0 +1,55 @@
+"""A headless Chromium client for the page (browser test, benchmark, docs screenshot).
+
+Uses the system Chromium through Playwright (`pip install playwright`; never `playwright install`).
+WebGL falls back to SwiftShader there, so waits are for elements, never for fixed times.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import tempfile
+from collections.abc import Iterator
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = (
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
+LOAD_TIMEOUT_MS = 90_000  # the GUI panel appears after 6-10 s on a loaded 2-core machine
+
+
+@contextlib.contextmanager
+def open_page(url: str, width: int = 1600, height: int = 1000, executable: str = CHROMIUM) -> Iterator:
+    """Yield a Playwright page showing `url` once its canvas and GUI panel are there."""
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError as exc:  # the [test] extra
+        raise RuntimeError("the headless client needs playwright: pip install 'vla-sct[test]'") from exc
+    with tempfile.TemporaryDirectory(prefix="vla-sct-chromium-") as profile, sync_playwright() as pw:
+        context = pw.chromium.launch_persistent_context(
+            profile,
+            executable_path=executable,
+            headless=True,
+            args=list(ARGS),
+            viewport={"width": width, "height": height},
+        )
+        try:
+            page = context.new_page()
+            page.goto(url)
+            page.wait_for_selector("canvas", timeout=LOAD_TIMEOUT_MS)
+            page.get_by_role("button", name="Step", exact=True).wait_for(timeout=LOAD_TIMEOUT_MS)
+            yield page
+        finally:
+            context.close()
+
+
+def dismiss_notifications(page) -> None:
+    """Close viser's "software WebGL" toast so screenshots show the scene."""
+    for button in page.locator(".mantine-Notification-root button").all():
+        with contextlib.suppress(Exception):
+            button.click(timeout=1000)

@@ -1,0 +1,114 @@
+"""Benchmark of the live app: steps/s while playing at full speed, without a browser and with a
+headless Chromium connected (measured side by side in one run), and slider-to-effect latency.
+
+    .venv/bin/python benchmarks/app.py [--seconds 15] [--repeats 5]
+
+Targets (issue 6): >= 20 steps/s with a browser connected; slider-to-effect < 0.5 s. The latency
+is measured from the key press on the quality-threshold slider in Chromium to (a) the new value in
+the session's config and (b) the first StepRecord that carries it (the effect), while playing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import viser  # noqa: E402
+
+from app.headless import open_page  # noqa: E402
+from app.main import AppConfig, create_app  # noqa: E402
+from app.session import Session  # noqa: E402
+from sct_core.config import TUNABLES  # noqa: E402
+
+
+def play_for(session: Session, seconds: float) -> tuple[int, float]:
+    """Play at full speed for `seconds` of wall time (new episodes as each ends); (steps, time)."""
+    session.set_speed(0)
+    start_steps, t0 = session.steps_run, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        if not session.playing:
+            session.play()
+        time.sleep(0.05)
+    session.pause()
+    session.wait_idle()
+    return session.steps_run - start_steps, time.perf_counter() - t0
+
+
+def slider_latency(session: Session, page, repeats: int) -> tuple[list[float], list[float]]:
+    page.get_by_role("tab", name="SCT knobs").click()
+    slider = page.get_by_role("slider").nth(list(TUNABLES).index("quality_threshold"))
+    slider.focus()
+    arrive, effect = [], []
+    session.set_speed(20)
+    for k in range(repeats):
+        if not session.playing:
+            session.play()
+        time.sleep(0.3)
+        old = session.config.quality_threshold
+        t0 = time.perf_counter()
+        slider.press("ArrowRight" if k % 2 == 0 else "ArrowLeft")
+        while session.config.quality_threshold == old:
+            time.sleep(0.002)
+        arrive.append(time.perf_counter() - t0)
+        new = session.config.quality_threshold
+        while not (session.episode.records and session.episode.records[-1].quality_threshold == new):
+            if session.episode.done:
+                session.play()
+            time.sleep(0.002)
+        effect.append(time.perf_counter() - t0)
+    session.pause()
+    return arrive, effect
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seconds", type=float, default=15.0)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        cfg = AppConfig(
+            port=0,
+            memory=Path(tmp) / "memory.npz",
+            record="all",
+            record_dir=Path(tmp) / "rec",
+            warmup_episodes=2,
+        )
+        session = create_app(server, cfg)
+        session.warm_up()
+        try:
+            rows = []
+            steps, secs = play_for(session, args.seconds)
+            rows.append(("no browser", steps, secs))
+            with open_page(f"http://127.0.0.1:{server.get_port()}") as page:
+                steps, secs = play_for(session, args.seconds)
+                rows.append(("headless Chromium connected", steps, secs))
+                arrive, effect = slider_latency(session, page, args.repeats)
+        finally:
+            session.close()
+            with contextlib.suppress(Exception):
+                server.stop()
+    print(
+        f"\nembedded spatial task 0, scripted policy, all SCT modules, recording on, {os.cpu_count()} CPUs\n"
+    )
+    print("| client | steps | seconds | steps/s |")
+    print("|---|---:|---:|---:|")
+    for name, steps, secs in rows:
+        print(f"| {name} | {steps} | {secs:.1f} | {steps / secs:.1f} |")
+    print(f"| ratio (browser / none) | | | {rows[1][1] / rows[1][2] / (rows[0][1] / rows[0][2]):.2f} |")
+    print(f"\nslider-to-effect latency over {args.repeats} key presses (target < 0.5 s):\n")
+    print("| measure | median s | max s |")
+    print("|---|---:|---:|")
+    print(f"| key press -> session config | {statistics.median(arrive):.3f} | {max(arrive):.3f} |")
+    print(f"| key press -> first StepRecord with it | {statistics.median(effect):.3f} | {max(effect):.3f} |")
+
+
+if __name__ == "__main__":
+    main()

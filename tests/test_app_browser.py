@@ -1,0 +1,96 @@
+"""End to end in real headless Chromium (Playwright, /usr/bin/chromium) against the real app:
+the page loads, the canvas draws, Step advances the counter, the τ slider reaches Python, and
+the camera image updates. Set VLA_SCT_SCREENSHOT=docs/app.png to refresh the README picture."""
+
+from __future__ import annotations
+
+import io
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+
+pytest.importorskip("playwright")
+if not Path("/usr/bin/chromium").exists():
+    pytest.skip("needs /usr/bin/chromium (apt-get install chromium)", allow_module_level=True)
+
+from PIL import Image  # noqa: E402
+from playwright.sync_api import expect  # noqa: E402
+
+from app.headless import dismiss_notifications, open_page  # noqa: E402
+from app.main import AppConfig, create_app  # noqa: E402
+from sct_core.config import TUNABLES  # noqa: E402
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+def wait_for(predicate, timeout: float = 20.0, what: str = "condition"):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("app")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    cfg = AppConfig(
+        port=0, memory=tmp / "memory.npz", record="all", record_dir=tmp / "rec", warmup_episodes=2
+    )
+    session = create_app(server, cfg)
+    session.warm_up()  # so the memory tiles have something to show
+    yield session, f"http://127.0.0.1:{server.get_port()}"
+    session.close()
+    server.stop()
+
+
+def canvas_variance(page) -> float:
+    png = page.locator("canvas").first.screenshot()
+    return float(np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float).std())
+
+
+def test_page_steps_tunes_and_updates_the_camera(app):
+    session, url = app
+    with open_page(url) as page:
+        dismiss_notifications(page)
+        # the canvas draws the MuJoCo scene (not a blank clear colour)
+        wait_for(lambda: canvas_variance(page) > 5.0, timeout=60, what="the 3-D scene to draw")
+
+        counter = page.get_by_label("Step", exact=True)
+        expect(counter).to_have_value("0")
+        camera = page.locator("img[src^='blob:']").first
+        before = camera.get_attribute("src")
+        page.get_by_role("button", name="Step", exact=True).click()
+        expect(counter).to_have_value("1", timeout=30_000)
+        assert len(session.episode.records) == 1
+        wait_for(lambda: camera.get_attribute("src") != before, what="a new camera image")
+
+        # the τ slider: keyboard moves it one step; the value reaches the session and the controller
+        page.get_by_role("tab", name="SCT knobs").click()
+        tau = page.get_by_role("slider").nth(list(TUNABLES).index("tau"))
+        expect(tau).to_have_attribute("aria-valuenow", str(session.config.tau))
+        old = session.config.tau
+        tau.focus()
+        tau.press("ArrowRight")
+        step = TUNABLES["tau"].step
+        wait_for(lambda: abs(session.config.tau - (old + step)) < 1e-9, what="tau to reach Python")
+        page.get_by_role("tab", name="Episode").click()
+        page.get_by_role("button", name="Step", exact=True).click()
+        expect(counter).to_have_value("2", timeout=30_000)
+        assert abs(session.controller.config.tau - (old + step)) < 1e-9
+
+        # play a little so the screenshot shows paths, gauges and plots
+        page.get_by_role("button", name="Play", exact=True).click()
+        wait_for(lambda: len(session.episode.records) >= 60 or session.episode.done, timeout=60, what="play")
+        page.get_by_role("button", name="Pause", exact=True).click()
+        time.sleep(1.0)
+        target = os.environ.get("VLA_SCT_SCREENSHOT")
+        path = Path(target) if target else Path(session.memory_path).parent / "app.png"
+        page.screenshot(path=str(path))
+        assert path.stat().st_size > 10_000

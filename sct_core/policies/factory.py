@@ -8,6 +8,7 @@
 
 Keyword arguments a policy does not take are an error, except those set to None, which are dropped
 so that a CLI can pass all of its policy flags (`url=None`, `checkpoint_dir=None`) unconditionally.
+String values (from `key=value` command-line pairs) are converted to the config field's type.
 """
 
 from __future__ import annotations
@@ -19,6 +20,31 @@ from sct_core.policies.base import Policy
 
 POLICY_NAMES = ("scripted", "openvla", "remote")
 SCRIPTED_PRESETS = ("default", "expert")
+
+
+def _coerce(key: str, value, annotation: str):
+    """'5' -> 5 for an int field, 'true' -> True for a bool one, 'none' -> None where None is allowed."""
+    if not isinstance(value, str):
+        return value
+    if "None" in annotation and value.lower() in ("none", "null", ""):
+        return None
+    if "bool" in annotation:
+        if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+            raise ValueError(f"{key} must be true or false, got {value!r}")
+        return value.lower() in ("true", "1", "yes")
+    for kind in (int, float):
+        if kind.__name__ in annotation:
+            try:
+                return kind(value)
+            except ValueError as exc:
+                raise ValueError(f"{key} must be {kind.__name__}, got {value!r}") from exc
+    return value
+
+
+def _config_kwargs(name: str, config_cls, kwargs: dict, required: tuple[str, ...]) -> dict:
+    types = {f.name: str(f.type) for f in fields(config_cls)}
+    kw = _accepted(name, kwargs, set(types), required)
+    return {k: _coerce(k, v, types[k]) for k, v in kw.items()}
 
 
 def _accepted(name: str, kwargs: dict, accepted: set[str], required: tuple[str, ...] = ()) -> dict:
@@ -51,11 +77,11 @@ def make_policy(name: str, action_spec: ActionSpec, **kwargs) -> Policy:
     if name == "openvla":
         from sct_core.policies.openvla import OpenVLAPolicy, OpenVLAPolicyConfig
 
-        accepted = {f.name for f in fields(OpenVLAPolicyConfig)}
-        return OpenVLAPolicy(**_accepted(name, kwargs, accepted, ("checkpoint_dir",)))
+        return OpenVLAPolicy(**_config_kwargs(name, OpenVLAPolicyConfig, kwargs, ("checkpoint_dir",)))
     if name == "remote":
         from sct_core.policies.remote import RemotePolicy, RemotePolicyConfig
 
-        accepted = {f.name for f in fields(RemotePolicyConfig)}
-        return RemotePolicy(action_spec=action_spec, **_accepted(name, kwargs, accepted, ("url",)))
+        return RemotePolicy(
+            action_spec=action_spec, **_config_kwargs(name, RemotePolicyConfig, kwargs, ("url",))
+        )
     raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(POLICY_NAMES)}")

@@ -271,7 +271,11 @@ def eval_main(argv: list[str], prog: str = "vla-sct eval") -> int:
     cfg = _parse(EvalConfig, argv, prog)
     names = list(MODULES) if cfg.modules == "ablation" else [cfg.modules]
     rows = [(name, with_modules(cfg.sct, name), {}) for name in names]
-    episodes, errors = run_rows(cfg, rows)
+    try:
+        episodes, errors = run_rows(cfg, rows)
+    except ValueError as exc:  # bad suite / tasks / state counts: say so without a traceback
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
     stats = aggregate(episodes, baseline="none" if "none" in names else None)
     tables = f"{table1(stats)}\n\n{detail_table(stats)}"
     _write_outputs(cfg, argv, prog, episodes, errors, stats, tables)
@@ -313,7 +317,11 @@ def sweep_main(argv: list[str], prog: str = "vla-sct sweep") -> int:
     except ValueError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
-    episodes, errors = run_rows(cfg, rows)
+    try:
+        episodes, errors = run_rows(cfg, rows)
+    except ValueError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
     stats = aggregate(episodes, baseline=None)
     pooled = {s.row: s for s in stats if s.suite == "average"}
     order = [name for name, _, _ in rows]

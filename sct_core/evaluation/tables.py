@@ -25,7 +25,10 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # At k = 0 (k = n) the bound is exactly 0 (1); say so rather than leave rounding residue.
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,7 @@ class RowStats:
     early_stops: int
     speedup_steps: float  # baseline mean steps / this row's (nan without a baseline row)
     speedup_wall: float
+    steps_saved: float  # baseline mean steps - this row's
 
 
 def _mean(xs) -> float:
@@ -74,6 +78,7 @@ def row_stats(row: str, suite: str, episodes: list[dict]) -> RowStats:
         early_stops=sum(bool(e["early_stop"]) for e in episodes),
         speedup_steps=float("nan"),
         speedup_wall=float("nan"),
+        steps_saved=float("nan"),
     )
 
 
@@ -94,6 +99,7 @@ def aggregate(episodes: list[dict], baseline: str | None = "none") -> list[RowSt
                     **asdict(s),
                     "speedup_steps": _ratio(base.mean_steps, s.mean_steps),
                     "speedup_wall": _ratio(base.mean_wall_s, s.mean_wall_s),
+                    "steps_saved": base.mean_steps - s.mean_steps,
                 }
             )
         out.append(s)
@@ -106,6 +112,10 @@ def _ratio(a: float, b: float) -> float:
 
 def _pct(x: float) -> str:
     return "-" if math.isnan(x) else f"{100 * x:.1f}"
+
+
+def _num(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:.1f}"
 
 
 def _x(x: float) -> str:
@@ -134,13 +144,14 @@ def table1(stats: list[RowStats], row_label: str = "modules") -> str:
 
 
 def detail_table(stats: list[RowStats], row_label: str = "modules") -> str:
-    """Per suite and row: n, success % [95 % Wilson], steps, wall time, speed-ups, gate rate,
+    """Per suite and row: n, success % [95 % Wilson], steps, wall time, steps saved, speed-ups, gate rate,
     perturbed steps, self-stops, early stops, errors (the paper's Table 2 plus what it omits)."""
     head = (
         f"| suite | {row_label} | A+B | C | n | success % [95% CI] | mean steps | wall s/ep | "
-        "speed-up steps | speed-up wall | gate % | perturbed steps | self-stops | early stops | errors |"
+        "steps saved | speed-up steps | speed-up wall | gate % | perturbed steps | self-stops | "
+        "early stops | errors |"
     )
-    lines = [head, "|" + "---|" * 15]
+    lines = [head, "|" + "---|" * 16]
     order = {su: i for i, su in enumerate(suites_of(stats))}
     for s in sorted(stats, key=lambda s: order.get(s.suite, 99)):
         if s.suite not in order:
@@ -150,7 +161,8 @@ def detail_table(stats: list[RowStats], row_label: str = "modules") -> str:
         lines.append(
             f"| {s.suite} | {_label(s.row)} | {mark[ab]} | {mark[c]} | {s.n} | "
             f"{_pct(s.success_rate)} [{_pct(s.ci_low)}, {_pct(s.ci_high)}] | {s.mean_steps:.1f} | "
-            f"{s.mean_wall_s:.2f} | {_x(s.speedup_steps)} | {_x(s.speedup_wall)} | {_pct(s.gate_rate)} | "
+            f"{s.mean_wall_s:.2f} | {_num(s.steps_saved)} | {_x(s.speedup_steps)} | {_x(s.speedup_wall)} | "
+            f"{_pct(s.gate_rate)} | "
             f"{s.perturbed_steps} | {s.self_stops} | {s.early_stops} | {s.errors} |"
         )
     return "\n".join(lines)

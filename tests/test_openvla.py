@@ -104,12 +104,22 @@ def test_preprocess_resizes_and_keeps_content():
     assert np.abs(out.astype(float) - ref).mean() < 3.0
 
 
-def test_preprocess_jpeg_round_trip_matches_pil_quality_95():
-    img = _image(1)
+def _jpeg_lanczos(img: np.ndarray, size: int = 224) -> np.ndarray:
+    """OpenVLA's resize_image re-stated with PIL: JPEG quality 95, then LANCZOS to size."""
     buf = io.BytesIO()
     Image.fromarray(img).save(buf, format="JPEG", quality=95)
-    expected = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
-    np.testing.assert_array_equal(preprocess_image(img), expected)
+    decoded = Image.open(io.BytesIO(buf.getvalue())).convert("RGB")
+    return np.asarray(decoded.resize((size, size), Image.LANCZOS))
+
+
+def test_preprocess_applies_openvla_resize_exactly_once():
+    raw, ready = _image(1, 256), _image(1)
+    np.testing.assert_array_equal(preprocess_image(raw), _jpeg_lanczos(raw))  # auto: 256 -> resized
+    np.testing.assert_array_equal(preprocess_image(ready), ready)  # auto: already 224 (LiberoEnv did it)
+    np.testing.assert_array_equal(preprocess_image(ready, resize="always"), _jpeg_lanczos(ready))
+    np.testing.assert_array_equal(preprocess_image(raw, resize="never"), raw)
+    with pytest.raises(ValueError, match="resize must be one of"):
+        preprocess_image(raw, resize="sometimes")
 
 
 def test_center_crop_keeps_the_middle_sqrt_area_fraction():
@@ -158,13 +168,12 @@ def test_loads_remote_code_class_from_auto_map(policy):
 
 
 def test_act_equals_openvla_reference_pipeline(policy):
-    """Independent re-statement of get_vla_action: JPEG, prompt, pixel values, predict_action, gripper."""
+    """Independent re-statement of get_vla_action: resize_image, prompt, pixel values (224 input:
+    Prismatic's bicubic resize is the identity), predict_action, gripper."""
     import torch
 
-    img = _image(2)
-    buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="JPEG", quality=95)
-    jpeg = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB")).astype(np.float32) / 255
+    img = _image(2, 256)  # LIBERO renders at 256
+    jpeg = _jpeg_lanczos(img).astype(np.float32) / 255
     blocks = [(jpeg - p["mean"]) / p["std"] for p in PREPROCESSOR["tvf_normalize_params"]]
     pixels = torch.from_numpy(np.concatenate(blocks, axis=-1).transpose(2, 0, 1).copy())[None].float()
     prompt = "In: What action should the robot take to pick up the black bowl?\nOut:"

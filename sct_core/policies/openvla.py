@@ -8,9 +8,10 @@ from `preprocessor_config.json` (see `openvla_checkpoint`). Only local files are
 does not run in this environment, serve the model with OpenVLA's `vla-scripts/deploy.py` in its own
 environment and use `RemotePolicy` (docs/own-vla.md).
 
-Per step (as `run_libero_eval.py` + `get_vla_action`): JPEG round trip, lanczos resize to 224,
-optional 0.9-area centre crop, the OpenVLA prompt, `predict_action(..., unnorm_key=...,
-do_sample=False)`, then LIBERO's gripper convention. `features(obs)` is the mean over patches of
+Per step (as `run_libero_eval.py` + `get_vla_action`): JPEG round trip + lanczos resize to 224
+(unless the env already did it, see `preprocess_image`), optional 0.9-area centre crop, the
+OpenVLA prompt, `predict_action(..., unnorm_key=..., do_sample=False)`, then LIBERO's gripper
+convention. `features(obs)` is the mean over patches of
 the vision backbone's output, captured during `act` so it costs nothing extra.
 """
 
@@ -29,6 +30,7 @@ from sct_core.policies.openvla_checkpoint import (
     resolve_unnorm_key,
 )
 from sct_core.policies.openvla_conventions import (
+    RESIZE_MODES,
     check_action,
     check_image,
     gripper_to_env,
@@ -48,6 +50,7 @@ class OpenVLAPolicyConfig:
     dtype: str = "auto"  # auto (bf16 on GPU, float32 on CPU) | float32 | bfloat16 | float16
     center_crop: bool = False  # OpenVLA's 0.9-area centre crop (for checkpoints trained with it)
     camera: str = "agentview"  # which Observation image the model sees
+    resize: str = "auto"  # OpenVLA's JPEG + lanczos step: auto (if not 224 yet) | always | never
 
     def __post_init__(self):
         if not isinstance(self.checkpoint_dir, (str, Path)) or not str(self.checkpoint_dir):
@@ -56,6 +59,8 @@ class OpenVLAPolicyConfig:
             raise ValueError(f"device must be one of {', '.join(DEVICES)} or cuda:N, got {self.device!r}")
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.resize not in RESIZE_MODES:
+            raise ValueError(f"resize must be one of {', '.join(RESIZE_MODES)}, got {self.resize!r}")
         if self.unnorm_key is not None and not isinstance(self.unnorm_key, str):
             raise ValueError(f"unnorm_key must be a string or None, got {self.unnorm_key!r}")
 
@@ -98,8 +103,11 @@ class OpenVLAPolicy:
         dtype: str = "auto",
         center_crop: bool = False,
         camera: str = "agentview",
+        resize: str = "auto",
     ):
-        self.config = OpenVLAPolicyConfig(str(checkpoint_dir), unnorm_key, device, dtype, center_crop, camera)
+        self.config = OpenVLAPolicyConfig(
+            str(checkpoint_dir), unnorm_key, device, dtype, center_crop, camera, resize
+        )
         info = inspect_checkpoint(self.config.checkpoint_dir)  # file checks before any heavy import
         self.norm_stats = info.norm_stats
         self.unnorm_key = resolve_unnorm_key(info.norm_stats, unnorm_key)
@@ -120,7 +128,7 @@ class OpenVLAPolicy:
         self._feature_cache = None
 
     def act(self, obs: Observation) -> np.ndarray:
-        image = preprocess_image(self._camera_image(obs), crop=self.config.center_crop)
+        image = self._preprocess(obs)
         raw = self.predict_raw(image, obs.instruction)
         if self._patches is not None:
             self._feature_cache = (self._obs_key(obs), self._pool(self._patches))
@@ -130,7 +138,7 @@ class OpenVLAPolicy:
         """Mean-pooled vision-backbone patch features (F,) of the preprocessed camera image."""
         key = self._obs_key(obs)
         if self._feature_cache is None or self._feature_cache[0] != key:
-            image = preprocess_image(self._camera_image(obs), crop=self.config.center_crop)
+            image = self._preprocess(obs)
             self._feature_cache = (key, self._image_features(image))
         return self._feature_cache[1]
 
@@ -166,10 +174,10 @@ class OpenVLAPolicy:
 
         return torch.from_numpy(self.transform(image))[None].to(self.device, self.dtype)
 
-    def _camera_image(self, obs: Observation) -> np.ndarray:
+    def _preprocess(self, obs: Observation) -> np.ndarray:
         if self.config.camera not in obs.images:
             raise ValueError(f"observation has no {self.config.camera!r} image (has {sorted(obs.images)})")
-        return obs.images[self.config.camera]
+        return preprocess_image(obs.images[self.config.camera], self.config.center_crop, self.config.resize)
 
     def _image_features(self, image: np.ndarray) -> np.ndarray:
         if self._backbone is None:

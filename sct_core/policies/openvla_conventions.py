@@ -12,17 +12,17 @@ differ from TensorFlow's by a few grey levels.
 
 from __future__ import annotations
 
-import io
 import math
 
 import numpy as np
 from PIL import Image
 
 from sct_core.envs.base import ACTION_DIM
+from sct_core.envs.libero_render import openvla_resize  # OpenVLA's resize_image, shared with LiberoEnv
 
 IMAGE_SIZE = 224  # OpenVLA's input resolution
 CENTER_CROP_AREA = 0.9  # area fraction of OpenVLA's test-time centre crop
-JPEG_QUALITY = 95
+RESIZE_MODES = ("auto", "always", "never")
 
 
 def openvla_prompt(instruction: str) -> str:
@@ -41,14 +41,6 @@ def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:
     return image
 
 
-def jpeg_roundtrip(image: np.ndarray, quality: int = JPEG_QUALITY) -> np.ndarray:
-    """Encode and decode as JPEG: OpenVLA's training images went through JPEG, so eval images do."""
-    buffer = io.BytesIO()
-    Image.fromarray(image).save(buffer, format="JPEG", quality=quality)
-    buffer.seek(0)
-    return np.asarray(Image.open(buffer).convert("RGB"))
-
-
 def center_crop(image: np.ndarray, area: float = CENTER_CROP_AREA) -> np.ndarray:
     """Centre crop keeping `area` of the image (side fraction sqrt(area)), resized back to its size.
 
@@ -63,11 +55,21 @@ def center_crop(image: np.ndarray, area: float = CENTER_CROP_AREA) -> np.ndarray
     return np.asarray(Image.fromarray(image).resize((w, h), Image.BILINEAR, box=box))
 
 
-def preprocess_image(image: np.ndarray, size: int = IMAGE_SIZE, crop: bool = False) -> np.ndarray:
-    """OpenVLA's LIBERO eval preprocessing of an upright camera image -> uint8 (size, size, 3)."""
-    image = jpeg_roundtrip(check_image(image))
-    if image.shape[:2] != (size, size):
-        image = np.asarray(Image.fromarray(image).resize((size, size), Image.LANCZOS))
+def preprocess_image(
+    image: np.ndarray, crop: bool = False, resize: str = "auto", size: int = IMAGE_SIZE
+) -> np.ndarray:
+    """OpenVLA's LIBERO eval preprocessing of an upright camera image -> uint8 HxWx3.
+
+    resize: OpenVLA's `resize_image` step (JPEG round trip + lanczos to `size`) "always", "never",
+        or "auto": only when the image is not already `size` x `size`. "auto" exists because
+        `LiberoEnv` applies that step itself (by default), and it must happen once, not twice.
+    crop: then OpenVLA's centre crop of 0.9 area, resized back.
+    """
+    check_image(image)
+    if resize not in RESIZE_MODES:
+        raise ValueError(f"resize must be one of {', '.join(RESIZE_MODES)}, got {resize!r}")
+    if resize == "always" or (resize == "auto" and image.shape[:2] != (size, size)):
+        image = openvla_resize(image, size)
     return center_crop(image) if crop else image
 
 

@@ -1,8 +1,9 @@
 """A `Policy` that asks a server speaking OpenVLA's `POST /act` protocol (`openvla_protocol`).
 
 Works with OpenVLA's own `vla-scripts/deploy.py` and with `vla-sct serve-policy`. The client does
-OpenVLA's preprocessing (JPEG round trip, resize to 224, optional centre crop) because the server
-does none, and maps the answer's gripper to LIBERO's convention. Transport failures and 502/503/504
+OpenVLA's preprocessing (JPEG round trip + resize to 224 unless the env did it, optional centre
+crop; see `preprocess_image`) because the server does none, and maps the answer's gripper to
+LIBERO's convention. Transport failures and 502/503/504
 answers are retried a bounded number of times with exponential backoff; an `"error"` answer, a 4xx,
 a wrong shape or a NaN raise `RemotePolicyError` at once (the runner ends the episode as "error").
 
@@ -22,7 +23,7 @@ import json_numpy
 import numpy as np
 
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec
-from sct_core.policies.openvla_conventions import check_action, gripper_to_env, preprocess_image
+from sct_core.policies.openvla_conventions import RESIZE_MODES, check_action, gripper_to_env, preprocess_image
 from sct_core.policies.openvla_protocol import encode_request, episode_payload, state_payload
 
 RETRY_STATUS = (502, 503, 504)
@@ -41,6 +42,7 @@ class RemotePolicyConfig:
     backoff_s: float = 0.5  # wait before retry k is backoff_s * 2**k
     center_crop: bool = False  # OpenVLA's 0.9-area centre crop, for checkpoints trained with it
     camera: str = "agentview"
+    resize: str = "auto"  # OpenVLA's JPEG + lanczos step: auto (if not 224 yet) | always | never
     send_state: bool | None = None  # send the privileged-state extension; None: ask GET /health
     openvla_gripper: bool = True  # the answer uses OpenVLA's gripper convention (deploy.py does)
 
@@ -52,6 +54,8 @@ class RemotePolicyConfig:
             raise ValueError(f"timeout_s must be a positive number of seconds, got {self.timeout_s!r}")
         if not (isinstance(self.retries, int) and 0 <= self.retries <= 10):
             raise ValueError(f"retries must be an integer in [0, 10], got {self.retries!r}")
+        if self.resize not in RESIZE_MODES:
+            raise ValueError(f"resize must be one of {', '.join(RESIZE_MODES)}, got {self.resize!r}")
         if not (isinstance(self.backoff_s, (int, float)) and self.backoff_s >= 0):
             raise ValueError(f"backoff_s must be >= 0, got {self.backoff_s!r}")
 
@@ -83,7 +87,7 @@ class RemotePolicy:
     def act(self, obs: Observation) -> np.ndarray:
         if self.config.camera not in obs.images:
             raise ValueError(f"observation has no {self.config.camera!r} image (has {sorted(obs.images)})")
-        image = preprocess_image(obs.images[self.config.camera], crop=self.config.center_crop)
+        image = preprocess_image(obs.images[self.config.camera], self.config.center_crop, self.config.resize)
         stateful = bool(self._send_state)
         if stateful and self._episode is None:
             raise RemotePolicyError("call reset(task, seed) before act(): the server needs the episode")

@@ -9,9 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from sct_core.envs.base import Env, Subgoal, make_env
+from sct_core.envs.base import Env, Observation, Subgoal, TaskSpec, make_env
 from sct_core.envs.libero_render import openvla_resize
 from sct_core.envs.libero_tasks import canonical_suite, import_libero, parse_goal
+from sct_core.policies.scripted import ScriptedPolicyConfig
+from sct_core.policies.scripted_libero import RIM_INSET, LiberoScriptedPolicy, rim_shifts, shift_privileged
 
 pytestmark = pytest.mark.libero
 pytest.importorskip("libero.libero", reason="needs the [libero] extra")
@@ -88,7 +90,7 @@ def test_reset_observation(env):
         assert np.linalg.norm(p[f"{name}_quat"]) == pytest.approx(1.0)
     assert p["table_z"].shape == (1,) and p["table_z"][0] == pytest.approx(0.90, abs=0.01)
     # the bowl rests on the table, ~11 cm wide; the plate is wider and flat
-    bowl = p["akita_black_bowl_1_center"] - p["akita_black_bowl_1_half_size"]
+    bowl = p["akita_black_bowl_1_pos"] - p["akita_black_bowl_1_half_size"]
     assert bowl[2] == pytest.approx(0.90, abs=0.01)
     assert 0.04 < p["akita_black_bowl_1_half_size"][0] < 0.07
     assert p["plate_1_half_size"][2] < 0.02 < p["plate_1_half_size"][0]
@@ -167,11 +169,11 @@ def _teleport(env, name: str, xyz: np.ndarray) -> None:
 def test_goal_check_is_the_bddl_predicate(env):
     obs = env.reset(TASK, 0)
     assert not env.goal_holds()
-    plate = obs.privileged["plate_1_pos"]
+    plate = obs.privileged["plate_1_origin"]
     _teleport(env, "akita_black_bowl_1", plate + np.array([0.0, 0.0, 0.03]))
     for _ in range(10):  # let it settle into contact with the plate
         obs = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
-    assert np.linalg.norm(obs.privileged["akita_black_bowl_1_pos"][:2] - plate[:2]) < 0.02
+    assert np.linalg.norm(obs.privileged["akita_black_bowl_1_origin"][:2] - plate[:2]) < 0.02
     assert env.goal_holds()
     # 15 cm beside the plate it is not "on" it
     _teleport(env, "akita_black_bowl_1", plate + np.array([0.0, 0.15, 0.01]))
@@ -204,3 +206,70 @@ def test_reset_is_deterministic(env):
     state = np.random.get_state()[1].copy()  # noqa: NPY002 (LIBERO draws from the legacy global RNG)
     env.reset(TASK, 0)
     np.testing.assert_array_equal(np.random.get_state()[1], state)  # noqa: NPY002 (left alone)
+
+
+def _obs(privileged: dict, eef_pos=(0.0, -0.2, 1.0)) -> Observation:
+    hand_down = np.array([0.0, 1.0, 0.0, 0.0])  # LIBERO's start: 180 deg about x, fingers along y
+    return Observation(
+        images={},
+        eef_pos=np.asarray(eef_pos, dtype=float),
+        eef_quat=hand_down,
+        gripper=1.0,
+        instruction="",
+        step=0,
+        sim_time=0.0,
+        privileged={k: np.asarray(v, dtype=float) for k, v in privileged.items()},
+    )
+
+
+def _spec(obj: str, target: str) -> TaskSpec:
+    return TaskSpec("libero_spatial", 0, "t", "put it there", 220, 50, (Subgoal("on", (obj, target)),))
+
+
+def test_rim_grasp_shifts_wide_objects_and_their_target_alike():
+    privileged = {
+        "bowl_pos": [0.1, 0.2, 0.92],
+        "bowl_half_size": [0.054, 0.054, 0.025],
+        "plate_pos": [0.3, 0.2, 0.91],
+        "plate_half_size": [0.07, 0.07, 0.01],
+        "table_z": [0.9],
+    }
+    task, obs = _spec("bowl", "plate"), _obs(privileged)
+    shifts = rim_shifts(task, obs)
+    # fingers close along world y; the hand is at smaller y, so the near rim is at -y
+    np.testing.assert_allclose(shifts["bowl"], [0.0, -(0.054 - RIM_INSET)], atol=1e-12)
+    np.testing.assert_allclose(shifts["plate"], shifts["bowl"])
+    shifted = shift_privileged(obs, shifts)
+    np.testing.assert_allclose(shifted.privileged["bowl_pos"], [0.1, 0.2 - 0.048, 0.92])
+    np.testing.assert_array_equal(shifted.privileged["bowl_half_size"], privileged["bowl_half_size"])
+    # an object that fits between the fingers is grasped at its centre, nothing shifts
+    narrow = dict(privileged, bowl_half_size=[0.05, 0.03, 0.04])
+    assert rim_shifts(task, _obs(narrow)) == {}
+    # the far rim when the hand starts beyond the bowl
+    far = rim_shifts(task, _obs(privileged, eef_pos=(0.1, 0.5, 1.0)))
+    np.testing.assert_allclose(far["bowl"], -shifts["bowl"])
+    assert shift_privileged(obs, {}) is obs
+
+
+@pytest.mark.slow
+def test_stand_in_solves_a_spatial_task():
+    """The expert stand-in puts the bowl on the plate on stored init states 0 and 1 of task 0
+    (benchmarks/libero.py reports the rate over all tasks and more init states)."""
+    env = make_env("libero", "spatial", cameras=())  # state only: the policy reads privileged keys
+    policy = LiberoScriptedPolicy(env.action_spec, ScriptedPolicyConfig.expert())
+    spec = env.tasks()[TASK]
+    try:
+        for init_state in (0, 1):
+            obs = env.reset(TASK, init_state)
+            policy.reset(spec, seed=init_state)
+            start_z = obs.privileged["akita_black_bowl_1_pos"][2]
+            peak = start_z
+            for _ in range(spec.max_steps):
+                obs = env.step(policy.act(obs))
+                peak = max(peak, obs.privileged["akita_black_bowl_1_pos"][2])
+                if env.goal_holds():
+                    break
+            assert env.goal_holds(), f"init state {init_state}: goal not reached in {spec.max_steps} steps"
+            assert peak - start_z > 0.1  # it was carried, not pushed onto the plate
+    finally:
+        env.close()

@@ -1,13 +1,15 @@
-"""Privileged simulator state of a LIBERO scene, in the keys the scripted stand-in policy reads.
+"""Privileged simulator state of a LIBERO scene, in the keys the scripted stand-in policy reads
+(the contract of `sct_core.policies.scripted`, shared with the embedded env).
 
 For every name in the task's subgoals (a BDDL object, fixture or region site):
-`{name}_pos` (3,) body origin or site centre (the point LIBERO's own predicates test),
-`{name}_quat` (4,) wxyz, `{name}_half_size` (3,) world axis-aligned half extents of its collision
-geoms (of the box, for a region site) and `{name}_center` (3,) the centre of that box (a mesh
-object's origin is often at its base, not its middle). Articulated names (a drawer region, a stove,
-a microwave) also get `{name}_joint` (1,) and `{name}_handle_pos` (3,); LIBERO's meshes name no
-handle geoms, so the handle is the centre of the moving part's collision box. `table_z` (1,) is the
-height of the surface the movable objects rest on (the table, or the floor in libero_object scenes).
+`{name}_pos` (3,) centre of its world axis-aligned bounding box (collision geoms; the box itself for
+a region site), `{name}_half_size` (3,) that box's half extents, `{name}_quat` (4,) wxyz and
+`{name}_origin` (3,) the body origin or site centre, which is the point LIBERO's own predicates test
+(a mesh object's origin is often at its base, not its middle). Articulated names (a drawer region,
+a stove, a microwave) also get `{name}_joint` (1,) and `{name}_handle_pos` (3,); LIBERO's meshes
+name no handle geoms, so the handle is the centre of the moving part's collision box. `table_z`
+(1,) is the height of the surface the movable objects rest on (the table, or the floor in the
+libero_object scenes).
 """
 
 from __future__ import annotations
@@ -118,16 +120,16 @@ class PrivilegedState:
         out: dict[str, np.ndarray] = {}
         for name, part in self._parts.items():
             if part.body >= 0:
-                pos, quat = data.xpos[part.body].copy(), data.xquat[part.body].copy()
+                origin, quat = data.xpos[part.body].copy(), data.xquat[part.body].copy()
                 centre, half = geoms_aabb(self._model, data, part.geoms)
             else:
-                pos = data.site_xpos[part.site].copy()
+                origin = data.site_xpos[part.site].copy()
                 rot = data.site_xmat[part.site].reshape(3, 3)
                 quat = np.empty(4)
                 mujoco.mju_mat2Quat(quat, data.site_xmat[part.site])
-                centre, half = pos.copy(), np.abs(rot) @ self._model.site_size[part.site]
-            out[f"{name}_pos"], out[f"{name}_quat"] = pos, quat
-            out[f"{name}_half_size"], out[f"{name}_center"] = half, centre
+                centre, half = origin.copy(), np.abs(rot) @ self._model.site_size[part.site]
+            out[f"{name}_pos"], out[f"{name}_half_size"] = centre, half
+            out[f"{name}_quat"], out[f"{name}_origin"] = quat, origin
             if part.joint_qpos >= 0:
                 out[f"{name}_joint"] = np.array([data.qpos[part.joint_qpos]])
                 out[f"{name}_handle_pos"] = geoms_aabb(self._model, data, part.moving_geoms)[0]

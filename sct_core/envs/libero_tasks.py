@@ -69,10 +69,9 @@ def parse_goal(goal_state: Sequence[Sequence[str]]) -> tuple[Subgoal, ...]:
 
 def load_tasks(suite: str) -> tuple[list[TaskSpec], object]:
     """All tasks of a suite (in the benchmark's order) and the LIBERO benchmark object behind them."""
-    from libero.libero.envs.bddl_utils import robosuite_parse_problem
-
     name = canonical_suite(suite)
     benchmark, _ = import_libero()
+    from libero.libero.envs.bddl_utils import robosuite_parse_problem
     bench = benchmark.get_benchmark_dict()[name]()
     specs = []
     for i in range(bench.n_tasks):

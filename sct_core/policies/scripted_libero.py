@@ -1,0 +1,78 @@
+"""The scripted stand-in adapted to LIBERO's objects: grasp wide objects by their rim.
+
+LIBERO's bowls (~11 cm across) are wider than the Panda gripper opens (8 cm), so the shared plan
+of `sct_core.policies.scripted` (grasp at the centre) closes the fingers on the bowl's inside.
+This adapter leaves the plan untouched and changes only what it is told: for a pick-and-place
+subgoal `("on"|"in", obj, target)` whose object is too wide along the finger axis, it moves the
+object's reported centre to a point on its rim (between the fingers' reach) and the target's by the
+same vector. The plan then grasps the rim wall and, aligning the shifted points, still sets the
+object's real centre over the target's. Heights, sizes and every other key pass through unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from sct_core.envs.base import ActionSpec, Observation, TaskSpec
+from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
+from sct_core.rotations import quat_to_matrix
+
+GRIP_HALF_WIDTH = 0.036  # objects up to this half width (along the finger axis) fit the 8 cm grip
+RIM_INSET = 0.006  # grasp this far inside the outer edge: the middle of a bowl's wall
+PICK_PLACE = ("on", "in")
+
+
+def rim_shifts(task: TaskSpec, obs: Observation) -> dict[str, np.ndarray]:
+    """Per privileged name, the xy shift that turns a too-wide object's centre into a rim point
+    (and its target's centre by the same vector), for the hand orientation in `obs`."""
+    # the plan holds the starting hand orientation; Panda fingers close along the hand's y axis
+    axis = quat_to_matrix(obs.eef_quat)[:2, 1]
+    axis = axis / max(float(np.linalg.norm(axis)), 1e-9)
+    shifts: dict[str, np.ndarray] = {}
+    for goal in task.subgoals:
+        if goal.predicate not in PICK_PLACE or len(goal.args) != 2:
+            continue
+        obj, target = goal.args
+        half = float(np.abs(np.asarray(obs.privileged[f"{obj}_half_size"])[:2]) @ np.abs(axis))
+        if half <= GRIP_HALF_WIDTH or obj in shifts:
+            continue
+        centre = np.asarray(obs.privileged[f"{obj}_pos"])[:2]
+        side = 1.0 if (obs.eef_pos[:2] - centre) @ axis >= 0 else -1.0  # the rim nearer the hand
+        shifts[obj] = side * (half - RIM_INSET) * axis
+        shifts.setdefault(target, shifts[obj])
+    return shifts
+
+
+def shift_privileged(obs: Observation, shifts: dict[str, np.ndarray]) -> Observation:
+    """A copy of `obs` whose `{name}_pos` entries are moved by `shifts[name]` in xy."""
+    if not shifts:
+        return obs
+    privileged = dict(obs.privileged)
+    for name, shift in shifts.items():
+        pos = np.array(privileged[f"{name}_pos"], dtype=np.float64)
+        pos[:2] += shift
+        privileged[f"{name}_pos"] = pos
+    return replace(obs, privileged=privileged)
+
+
+class LiberoScriptedPolicy(ScriptedPolicy):
+    """`ScriptedPolicy` with rim grasps for objects wider than the gripper (see module docstring)."""
+
+    name = "scripted"
+
+    def __init__(self, action_spec: ActionSpec, config: ScriptedPolicyConfig | None = None):
+        super().__init__(action_spec, config)
+        self._shifts: dict[str, np.ndarray] | None = None
+
+    def reset(self, task: TaskSpec, seed: int) -> None:
+        super().reset(task, seed)
+        self._shifts = None  # decided on the first observation, then fixed for the episode
+
+    def act(self, obs: Observation) -> np.ndarray:
+        if self._task is None:
+            raise RuntimeError("call reset(task, seed) before act()")
+        if self._shifts is None:
+            self._shifts = rim_shifts(self._task, obs)
+        return super().act(shift_privileged(obs, self._shifts))

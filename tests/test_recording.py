@@ -26,10 +26,11 @@ from sct_core import cli
 from sct_core.envs.base import TaskSpec
 from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
 from sct_core.recording import entities as E
+from sct_core.recording.columns import ColumnBuffer
 from sct_core.recording.reader import complete_prefix
 from sct_core.recording.recorder import recording_filename
 from sct_core.recording.replay import viewer_command
-from sct_core.recording.scene import quat_wxyz_to_xyzw
+from sct_core.recording.scene import SceneLogger, quat_wxyz_to_xyzw
 from sct_core.recording.step_log import event_level, step_scalars
 from sct_core.records import (
     EpisodeMeta,
@@ -204,70 +205,86 @@ def nan_or(x):
 
 
 # -- a full episode read back ----------------------------------------------------------------------
-def test_steps_timelines_and_identity(recorded, records):
+def test_identity_and_default_layout(recorded):
     path, rec = recorded
     assert path.is_file() and path.suffix == ".rrd"
     assert rec.recording_id == "ep-unit" and rec.application_id == E.APP_ID
-    assert rec.num_steps == len(records)
-    np.testing.assert_array_equal(rec.steps, [r.step for r in records])
-    np.testing.assert_allclose(rec.sim_time, [r.sim_time for r in records], atol=1e-9)
     reader = RrdReader(path)
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1  # the default layout
 
 
-def test_actions_per_dimension_match(recorded, records):
+def test_perturbation_visible_in_the_actions(recorded, records):
     _, rec = recorded
-    for k, name in enumerate(E.ACTION_NAMES):
-        np.testing.assert_array_equal(
-            rec.series[f"actions/{name}/original"], [r.original_action[k] for r in records]
-        )
-        np.testing.assert_array_equal(
-            rec.series[f"actions/{name}/final"], [r.final_action[k] for r in records]
-        )
-    # the perturbation is visible in the file: final differs from original exactly where perturbed
+    # final differs from original exactly where the step was perturbed
     differs = rec.series["actions/dx/final"] != rec.series["actions/dx/original"]
     np.testing.assert_array_equal(differs, [r.perturbed for r in records])
 
 
-def test_scores_gate_lwme_termination_match(recorded, records):
-    _, rec = recorded
-    s = rec.series
-    expect = {
-        "scores/trajectory/efficiency": [nan_or(r.scores and r.scores.efficiency) for r in records],
-        "scores/trajectory/stability": [nan_or(r.scores and r.scores.stability) for r in records],
-        "scores/trajectory/smoothness": [nan_or(r.scores and r.scores.smoothness) for r in records],
-        "scores/quality/quality": [nan_or(r.scores and r.scores.quality) for r in records],
-        "scores/quality/threshold": [r.quality_threshold for r in records],
-        "lwme/n_eff": [nan_or(r.lwme and r.lwme.n_eff) for r in records],
-        "lwme/support": [np.nan if r.lwme is None else float(r.lwme.supported) for r in records],
-        "termination/score/best_score": [nan_or(r.termination and r.termination.best_score) for r in records],
-        "termination/score/tau": [nan_or(r.termination and r.termination.threshold) for r in records],
-        "status/gate_open": [float(r.gate_open) for r in records],
-        "status/perturbed": [float(r.perturbed) for r in records],
-        "status/stop": [float(r.stop) for r in records],
-        "status/goal_holds": [float(r.goal_holds) for r in records],
-    }
-    for key, values in expect.items():
-        np.testing.assert_array_equal(s[key], np.asarray(values, dtype=float), err_msg=key)
-    assert (
-        np.isnan(s["scores/quality/quality"][:4]).all()
-        and not np.isnan(s["scores/quality/quality"][4:]).any()
+def expected_series(records: list[StepRecord]) -> dict[str, np.ndarray]:
+    """What the file should hold per step, straight from the record fields (NaN = not yet)."""
+    out = {}
+    for k, name in enumerate(E.ACTION_NAMES):
+        out[f"actions/{name}/original"] = [r.original_action[k] for r in records]
+        out[f"actions/{name}/final"] = [r.final_action[k] for r in records]
+    out.update(
+        {
+            "scores/trajectory/efficiency": [nan_or(r.scores and r.scores.efficiency) for r in records],
+            "scores/trajectory/stability": [nan_or(r.scores and r.scores.stability) for r in records],
+            "scores/trajectory/smoothness": [nan_or(r.scores and r.scores.smoothness) for r in records],
+            "scores/quality/quality": [nan_or(r.scores and r.scores.quality) for r in records],
+            "scores/quality/threshold": [r.quality_threshold for r in records],
+            "lwme/n_eff": [nan_or(r.lwme and r.lwme.n_eff) for r in records],
+            "lwme/support": [np.nan if r.lwme is None else float(r.lwme.supported) for r in records],
+            "termination/score/best_score": [
+                nan_or(r.termination and r.termination.best_score) for r in records
+            ],
+            "termination/score/tau": [nan_or(r.termination and r.termination.threshold) for r in records],
+            "status/gate_open": [float(r.gate_open) for r in records],
+            "status/perturbed": [float(r.perturbed) for r in records],
+            "status/stop": [float(r.stop) for r in records],
+            "status/goal_holds": [float(r.goal_holds) for r in records],
+        }
     )
+    return {k: np.asarray(v, dtype=float) for k, v in out.items()}
 
 
-def test_images_decode_at_size_and_resemble_the_renders(recorded, records):
+def assert_matches(rec, records: list[StepRecord], cameras: tuple[str, ...], max_jpeg_error: float) -> None:
+    """The file read back holds exactly the records: steps, every series, images, both paths."""
+    assert rec.num_steps == len(records)
+    np.testing.assert_array_equal(rec.steps, [r.step for r in records])
+    np.testing.assert_allclose(rec.sim_time, [r.sim_time for r in records], atol=1e-9)
+    assert set(rec.series) == set(expected_series(records))
+    for key, values in expected_series(records).items():
+        np.testing.assert_array_equal(rec.series[key], values, err_msg=key)
+    for cam in cameras:
+        frames = rec.camera_images(cam)
+        assert sorted(frames) == [r.step for r in records]
+        for r in records:
+            img = decode_jpeg(frames[r.step])
+            assert img.shape == r.images[cam].shape and img.dtype == np.uint8
+            assert np.abs(img.astype(int) - r.images[cam].astype(int)).mean() < max_jpeg_error
+    np.testing.assert_allclose(rec.paths[E.PATH_EXECUTED], [r.eef_pos for r in records], atol=1e-6)  # float32
+    np.testing.assert_allclose(rec.paths[E.PATH_BARE], [r.bare_eef_pos for r in records], atol=1e-6)
+    assert [(e.step, e.text) for e in rec.events if not e.text.startswith("episode ended")] == [
+        (r.step, t) for r in records for t in r.events
+    ]
+
+
+def test_whole_file_matches_the_records(recorded, records):
     _, rec = recorded
-    frames = rec.camera_images("front")
-    assert sorted(frames) == [r.step for r in records]
-    errors = []
-    for r in records:
-        img = decode_jpeg(frames[r.step])
-        assert img.shape == (H, W, 3) and img.dtype == np.uint8
-        errors.append(np.abs(img.astype(int) - r.images["front"].astype(int)).mean())
-    assert max(errors) < 6.0  # JPEG q85 of a small render: a few grey levels on average
-    # colours survive the round trip (RGB, not BGR): the red cube stays red somewhere
-    first = records[0].images["front"].astype(int)
-    assert np.abs(decode_jpeg(frames[0]).astype(int) - first[..., ::-1]).mean() > max(errors)
+    assert_matches(rec, records, CAMERAS, max_jpeg_error=6.0)  # q85 of a small render
+    q = rec.series["scores/quality/quality"]
+    assert np.isnan(q[:4]).all() and not np.isnan(q[4:]).any()
+
+
+def test_image_colours_survive(recorded, records):
+    _, rec = recorded
+    # RGB in, RGB out (OpenCV encodes BGR): the decoded frame is far from the channel-swapped one
+    first, got = (
+        records[0].images["front"].astype(int),
+        decode_jpeg(rec.camera_images("front")[0]).astype(int),
+    )
+    assert np.abs(got - first[..., ::-1]).mean() > 3 * np.abs(got - first).mean()
 
 
 def test_nearest_success_image_logged_when_the_match_changes(recorded, records):
@@ -280,17 +297,15 @@ def test_nearest_success_image_logged_when_the_match_changes(recorded, records):
         assert got.shape == expected.shape and np.abs(got - expected).mean() < 6.0
 
 
-def test_both_paths_present_and_distinct(recorded, records):
+def test_both_paths_distinct_and_coloured(recorded):
     _, rec = recorded
     executed, bare = rec.paths[E.PATH_EXECUTED], rec.paths[E.PATH_BARE]
-    np.testing.assert_allclose(executed, [r.eef_pos for r in records], atol=1e-6)  # float32 in file
-    np.testing.assert_allclose(bare, [r.bare_eef_pos for r in records], atol=1e-6)
     assert np.linalg.norm(executed[-1] - bare[-1]) > 1e-3
     assert rec.components[E.PATH_EXECUTED] >= {"LineStrips3D:strips", "LineStrips3D:colors"}
 
 
 def test_scene_geometry_once_and_moving_body_transforms(recorded, records, env):
-    _, rec = recorded
+    path, rec = recorded
     geoms = [e for e, c in rec.components.items() if e.startswith(f"{E.SCENE_ROOT}/visual_geometries/")]
     assert any("Mesh3D:vertex_positions" in rec.components[e] for e in geoms)
     table_top = f"{E.SCENE_ROOT}/visual_geometries/table/top"  # untextured plane: drawn by us
@@ -305,8 +320,24 @@ def test_scene_geometry_once_and_moving_body_transforms(recorded, records, env):
         np.testing.assert_allclose(
             rec.body_quaternions[entity], [r.body_xquat[b] for r in records], atol=1e-6
         )
-    table = rec.body_translations[f"{E.SCENE_ROOT}/bodies/table"]
-    assert np.isnan(table[1:]).all()  # a static body is posed once, not per step
+    rows = {}
+    for chunk in RrdReader(path).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows[f"/{E.SCENE_ROOT}/bodies/table"] == 1  # a static body is posed once, not per step
+    assert rows[f"/{E.SCENE_ROOT}/bodies/eef"] == 1 + len(records)  # a moving one at every step
+
+
+def test_only_bodies_that_moved_get_a_new_pose(env):
+    scene = SceneLogger(env.model, E.SCENE_ROOT)
+    buffer = ColumnBuffer()
+    xpos, xquat = env.data.xpos.copy(), env.data.xquat.copy()
+    scene.add_poses(buffer, 0, 0.0, xpos, xquat)
+    assert len(buffer) == len(scene.moving_bodies) == 2  # cube and eef; world and table are welded
+    scene.add_poses(buffer, 1, 0.1, xpos, xquat)
+    assert len(buffer) == 2  # nothing moved
+    xpos[env.model.body("cube").id, 2] += 0.01
+    scene.add_poses(buffer, 2, 0.2, xpos, xquat)
+    assert len(buffer) == 3
 
 
 def test_metadata_outcome_and_events(recorded, records):
@@ -324,18 +355,86 @@ def test_metadata_outcome_and_events(recorded, records):
     expected = [(r.step, text) for r in records for text in r.events] + [
         (records[-1].step, "episode ended: failure")
     ]
-    assert [(e.step, e.text) for e in rec.events] == expected
+    assert [(e.step, e.text) for e in rec.events] == expected  # the end event at the last step
     levels = {e.text: e.level for e in rec.events}
     assert levels["stop issued"] == "WARN" and levels["gate opened"] == "INFO"
 
 
+# -- real episodes through the runner ----------------------------------------------------------
+def test_runner_episodes_on_the_tabletop_match_the_file(tmp_path):
+    """Two real episodes on the embedded benchmark, scripted policy, SCT controller, recorder as
+    observer: an expert success (it fills the memory), then a noisy episode that the memory lets
+    the controller perturb and stop. Each file read back equals the runner's step records."""
+    from sct_core.config import SCTConfig
+    from sct_core.controller import SCTController
+    from sct_core.envs.tabletop import TabletopEnv
+    from sct_core.features import features_for
+    from sct_core.memory import ExperienceMemory
+    from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
+    from sct_core.runner import Episode
+
+    env = TabletopEnv("spatial", image_size=96)
+    recorder = EpisodeRecorder(directory=tmp_path)
+    cfg, memory = SCTConfig(), ExperienceMemory()
+    try:
+        files = []
+        for preset, init_state, max_steps in (("expert", 0, None), ("default", 1, 60)):
+            policy = ScriptedPolicy(env.action_spec, getattr(ScriptedPolicyConfig, preset)())
+            controller = SCTController(cfg, memory, features_for(policy, cfg), env.action_spec)
+            episode = Episode(
+                env,
+                policy,
+                controller,
+                0,
+                init_state,
+                seed=init_state,
+                observers=[recorder],
+                max_steps=max_steps,
+            )
+            episode.start()
+            while not episode.done:
+                episode.step()
+            files.append((recorder.path, episode))
+            memory.merge(episode.memory_delta())
+    finally:
+        env.close()
+    for path, episode in files:
+        rec = read_recording(path)
+        records, result = episode.records, episode.result
+        assert_matches(rec, records, env.camera_names, max_jpeg_error=8.0)
+        assert rec.recording_id == result.episode_id
+        assert rec.meta["task"]["instruction"] == episode.task.instruction and rec.meta["config"]
+        assert {k: rec.outcome[k] for k in ("outcome", "steps", "self_stopped", "perturbed_steps")} == {
+            "outcome": result.outcome,
+            "steps": result.steps,
+            "self_stopped": result.self_stopped,
+            "perturbed_steps": result.perturbed_steps,
+        }
+        model = env.model
+        for b in np.flatnonzero(model.body_weldid != 0):
+            entity = f"{E.SCENE_ROOT}/bodies/{model.body(b).name}"
+            np.testing.assert_allclose(
+                rec.body_translations[entity], [r.body_xpos[b] for r in records], atol=1e-6
+            )
+    first, second = files[0][1], files[1][1]
+    assert first.result.outcome == "success"
+    # the second episode used the memory: LWME, termination and its nearest success image show up
+    assert np.isfinite(read_recording(files[1][0]).series["lwme/n_eff"]).any()
+    nearest = read_recording(files[1][0]).images[E.NEAREST_SUCCESS]
+    assert nearest and decode_jpeg(next(iter(nearest.values()))).shape == (96, 96, 3)
+    assert second.result.perturbed_steps > 0
+
+
 # -- interruption, modes, names ------------------------------------------------------------------
 def test_episode_never_ended_reads_back_every_step(env, records, tmp_path):
-    recorder = record_episode(env, records[:9], tmp_path, end=False)
-    rec = read_recording(recorder.path)  # read while the stream is still open
-    assert rec.num_steps == 9 and rec.outcome is None and rec.meta["task"]["name"] == "lift_cube"
+    recorder = record_episode(env, records[:9], tmp_path, end=False, flush_every=4)
+    rec = read_recording(recorder.path)  # read while the episode is still open: flushed steps
+    assert rec.num_steps == 8 and rec.outcome is None and rec.meta["task"]["name"] == "lift_cube"
+    recorder.on_episode_start(make_meta("ep-next"), env)  # a new episode closes the old file
+    assert read_recording(recorder.path).num_steps == 0
+    first = read_recording(next(p for p in tmp_path.glob("*.rrd") if p != recorder.path))
+    assert first.num_steps == 9 and first.recording_id == "ep-unit"
     recorder.close()
-    assert read_recording(recorder.path).num_steps == 9
 
 
 CHILD = """
@@ -350,12 +449,16 @@ print(recorder.path, flush=True)
 for r in records[:{steps}]:
     recorder.on_step(r)
 print("logged", flush=True)
-sys.stdin.readline()  # wait to be killed
+if sys.stdin.readline().strip() == "interrupt":  # else: wait to be killed
+    raise KeyboardInterrupt
 """
 
 
-@pytest.mark.parametrize(("flush_every", "expected"), [(1, 8), (5, 5)])
-def test_killed_process_leaves_a_readable_file(tmp_path, flush_every, expected):
+@pytest.mark.parametrize(
+    ("ending", "flush_every", "expected"), [("kill", 1, 8), ("kill", 5, 5), ("interrupt", 100, 8)]
+)
+def test_interrupted_process_leaves_a_readable_file(tmp_path, ending, flush_every, expected):
+    """kill -9 keeps every flushed step; Ctrl-C (KeyboardInterrupt) keeps every step."""
     code = CHILD.format(
         tests=str(Path(__file__).parent), directory=str(tmp_path), flush_every=flush_every, steps=8
     )
@@ -369,7 +472,10 @@ def test_killed_process_leaves_a_readable_file(tmp_path, flush_every, expected):
     try:
         path = Path(child.stdout.readline().strip())
         assert child.stdout.readline().strip() == "logged"
-        child.send_signal(signal.SIGKILL)
+        if ending == "kill":
+            child.send_signal(signal.SIGKILL)
+        else:
+            child.communicate("interrupt\n", timeout=30)
         child.wait(timeout=30)
     finally:
         if child.poll() is None:
@@ -381,7 +487,7 @@ def test_killed_process_leaves_a_readable_file(tmp_path, flush_every, expected):
 
 
 def test_file_cut_mid_message_reads_back_a_prefix(env, records, tmp_path):
-    recorder = record_episode(env, records, tmp_path, end=False)
+    recorder = record_episode(env, records, tmp_path, end=False, flush_every=1)
     data = recorder.path.read_bytes()  # what a process killed now leaves: no end marker, no footer
     recorder.close()
     assert complete_prefix(recorder.path) < recorder.path.stat().st_size  # closed: end marker + footer
@@ -424,6 +530,15 @@ def test_file_names_never_collide(env, records, tmp_path):
     assert len(paths) == 3 and all(p.is_file() for p in paths)
 
 
+def test_camera_subset_and_image_size(env, records, tmp_path):
+    recorder = record_episode(env, records[:3], tmp_path, cameras=("front",), max_image_side=32)
+    rec = read_recording(recorder.path)
+    assert rec.meta["cameras"] == ["front"]
+    assert decode_jpeg(rec.camera_images("front")[0]).shape == (24, 32, 3)  # 48x64 shrunk, aspect kept
+    with pytest.raises(ValueError, match="cameras"):
+        record_episode(env, records[:1], tmp_path, cameras=("top",))
+
+
 def test_texture_shrunk_in_the_file(recorded):
     path, _ = recorded
     fmt = None
@@ -436,7 +551,8 @@ def test_texture_shrunk_in_the_file(recorded):
 
 
 @pytest.mark.parametrize(
-    ("field", "value"), [("mode", "some"), ("jpeg_quality", 0), ("flush_every", 0), ("max_texture", 0)]
+    ("field", "value"),
+    [("mode", "some"), ("jpeg_quality", 0), ("flush_every", 0), ("max_texture", 0), ("max_image_side", 4)],
 )
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):

@@ -44,8 +44,8 @@ class Recording:
     series: dict[str, np.ndarray]  # "actions/dx/original", "scores/quality/threshold", ... -> (N,)
     images: dict[str, dict[int, bytes]]  # image entity -> step -> JPEG bytes
     paths: dict[str, np.ndarray]  # path entity -> (N, 3): the end point logged at each step
-    body_translations: dict[str, np.ndarray]  # body entity -> (N, 3)
-    body_quaternions: dict[str, np.ndarray]  # body entity -> (N, 4) wxyz
+    body_translations: dict[str, np.ndarray]  # moving body entity -> (N, 3), held between changes
+    body_quaternions: dict[str, np.ndarray]  # moving body entity -> (N, 4) wxyz, held likewise
     events: tuple[Event, ...]
     components: dict[str, frozenset[str]]  # every entity -> the components logged to it
 
@@ -173,6 +173,16 @@ def _first(values: pa.Array) -> np.ndarray:
     return np.asarray(values[0].as_py(), dtype=np.float64)
 
 
+def _hold(values: np.ndarray) -> np.ndarray:
+    """Latest-at along the steps: a row without a value keeps the previous one (as the viewer
+    does for a body whose pose is only logged when it changes)."""
+    out = values.copy()
+    for i in range(1, len(out)):
+        if np.isnan(out[i]).all():
+            out[i] = out[i - 1]
+    return out
+
+
 def read_recording(path: str | Path) -> Recording:
     """Parse one episode file written by `EpisodeRecorder`."""
     path = Path(path)
@@ -211,10 +221,10 @@ def read_recording(path: str | Path) -> Recording:
     }
     body_root = f"{E.SCENE_ROOT}/bodies/"
     bodies = [e for e in temporal if e.startswith(body_root)]
-    translations = {e: aligned(e, "Transform3D:translation", 3) for e in bodies}
-    quaternions = {
-        e: aligned(e, "Transform3D:quaternion", 4, lambda v: np.roll(_first(v), 1)) for e in bodies
-    }  # stored xyzw, returned wxyz like MuJoCo
+    translations = {e: _hold(aligned(e, "Transform3D:translation", 3)) for e in bodies}
+    quaternions = {  # stored xyzw, returned wxyz like MuJoCo
+        e: _hold(aligned(e, "Transform3D:quaternion", 4, lambda v: np.roll(_first(v), 1))) for e in bodies
+    }
     events = tuple(
         Event(step, str(values["TextLog:level"][0].as_py()), str(values["TextLog:text"][0].as_py()))
         for step, _, _, values in sorted(rows.get(E.EVENTS, []), key=lambda r: (r[0], r[1]))

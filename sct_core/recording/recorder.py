@@ -1,20 +1,23 @@
 """`EpisodeRecorder`: an `EpisodeObserver` that writes one Rerun `.rrd` file per episode.
 
-While an episode runs, the file is written in place and flushed every `flush_every` steps, so a
-run that is interrupted (exception, Ctrl-C, even `kill -9`) leaves a file that reads back up to
-the last flushed step. Each flush writes one small chunk per entity, so when the episode ends
-the file is compacted (chunks merged, default blueprint added) into a temporary file that then
-replaces it atomically.
+While an episode runs, steps are buffered and written to the file in place every `flush_every`
+steps (one columnar chunk per entity). An interrupted run leaves a file that reads back: up to
+the last step after an exception, Ctrl-C or a recorder that is never told the episode ended (the
+buffer is written when the recorder is closed, replaced or the interpreter exits), up to the
+last flush after `kill -9`. When the episode ends the file is compacted (chunks merged, default
+blueprint added) into a temporary file that then replaces it atomically.
 """
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import datetime as dt
 import json
 import os
 import re
 import uuid
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -24,6 +27,7 @@ from rerun.chunk import OptimizationProfile, RrdReader
 
 from sct_core.recording import entities as E
 from sct_core.recording.blueprint import default_blueprint
+from sct_core.recording.columns import TEXT, ColumnBuffer
 from sct_core.recording.scene import SceneLogger
 from sct_core.recording.step_log import StepLogger
 from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
@@ -41,17 +45,22 @@ class RecorderConfig:
     directory: folder for the `.rrd` files (created when needed).
     mode: `all` keeps every episode, `failures` deletes a successful episode's file at its end,
         `none` records nothing.
+    cameras: cameras to record; empty = every camera of the env.
     jpeg_quality: JPEG quality (1-100) of camera and success-memory images.
-    flush_every: write buffered steps to disk every this many steps; a hard kill loses at most
-        the steps since the last flush (1 = none), at the cost of speed while the episode runs.
+    max_image_side: shrink images so their longer side is at most this many pixels (None: as
+        rendered). Images are most of a file's size (see docs/recording.md).
+    flush_every: write buffered steps to disk every this many steps; `kill -9` loses at most the
+        steps since the last flush (1: none), smaller values cost more time per step.
     scene: log the MuJoCo geometry and per-step body transforms.
     max_texture: textures are shrunk to at most this many pixels per side in the recording.
     """
 
     directory: Path = Path("recordings")
     mode: Literal["all", "failures", "none"] = "all"
+    cameras: tuple[str, ...] = ()
     jpeg_quality: int = 85
-    flush_every: int = 1
+    max_image_side: int | None = None
+    flush_every: int = 10
     scene: bool = True
     max_texture: int = 256
 
@@ -64,7 +73,10 @@ class RecorderConfig:
             raise ValueError(f"flush_every must be >= 1 step, got {self.flush_every}")
         if int(self.max_texture) < 1:
             raise ValueError(f"max_texture must be >= 1 pixel, got {self.max_texture}")
+        if self.max_image_side is not None and int(self.max_image_side) < 8:
+            raise ValueError(f"max_image_side must be >= 8 pixels or None, got {self.max_image_side}")
         object.__setattr__(self, "directory", Path(self.directory))
+        object.__setattr__(self, "cameras", tuple(self.cameras))
 
 
 def recording_filename(meta: EpisodeMeta, now: dt.datetime | None = None) -> str:
@@ -115,6 +127,16 @@ def overview_markdown(meta: dict, outcome: dict | None) -> str:
     return "\n".join(lines)
 
 
+_OPEN: weakref.WeakSet[EpisodeRecorder] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_recorders() -> None:
+    """Write what open recorders still buffer when the interpreter exits (e.g. after Ctrl-C)."""
+    for recorder in list(_OPEN):
+        recorder.close()
+
+
 class EpisodeRecorder:
     """Writes one `.rrd` per episode. `path` is the current (or last kept) file, None when the
     last episode's file was removed (mode `failures` after a success) or nothing is recorded."""
@@ -125,8 +147,10 @@ class EpisodeRecorder:
         self._rec: rr.RecordingStream | None = None
         self._steps: StepLogger | None = None
         self._scene: SceneLogger | None = None
+        self._buffer = ColumnBuffer()
         self._meta: dict = {}
         self._since_flush = 0
+        self._last_time = (0, 0.0)  # step and sim time of the last record
 
     @property
     def recording(self) -> bool:
@@ -138,10 +162,13 @@ class EpisodeRecorder:
         self.path = None
         if self.config.mode == "none":
             return
+        cameras = self.config.cameras or tuple(env.camera_names)
+        unknown = sorted(set(cameras) - set(env.camera_names))
+        if unknown:
+            raise ValueError(f"cameras {unknown} are not cameras of this env (has {list(env.camera_names)})")
         directory = self.config.directory
         directory.mkdir(parents=True, exist_ok=True)
         self.path = directory / recording_filename(meta)
-        cameras = tuple(env.camera_names)
         self._meta = meta_dict(meta, cameras)
         rec = rr.RecordingStream(
             E.APP_ID, recording_id=meta.episode_id, batcher_config=rr.ChunkBatcherConfig.NEVER()
@@ -157,8 +184,8 @@ class EpisodeRecorder:
             rr.TextDocument(overview_markdown(self._meta, None), media_type="text/markdown"),
             static=True,
         )
-        self._steps = StepLogger(rec, self.config.jpeg_quality)
-        self._steps.log_series_names()
+        StepLogger.log_static(rec)
+        self._steps = StepLogger(self._buffer, self.config.jpeg_quality, cameras, self.config.max_image_side)
         self._scene = None
         if self.config.scene:
             self._scene = SceneLogger(env.model, E.SCENE_ROOT, self.config.max_texture)
@@ -166,17 +193,21 @@ class EpisodeRecorder:
         rec.flush()
         self._rec = rec
         self._since_flush = 0
+        self._last_time = (0, 0.0)
+        _OPEN.add(self)
 
     def on_step(self, record: StepRecord) -> None:
         if self._rec is None:
             return
-        self._steps.log(record)
+        self._steps.add(record)
         if self._scene is not None:
-            self._scene.log_poses(self._rec, record.body_xpos, record.body_xquat)
+            self._scene.add_poses(
+                self._buffer, record.step, record.sim_time, record.body_xpos, record.body_xquat
+            )
+        self._last_time = (record.step, record.sim_time)
         self._since_flush += 1
         if self._since_flush >= self.config.flush_every:
-            self._rec.flush()
-            self._since_flush = 0
+            self._write()
 
     def on_episode_end(self, result: EpisodeResult) -> None:
         if self._rec is None:
@@ -191,7 +222,9 @@ class EpisodeRecorder:
         )
         level = "ERROR" if result.outcome == "error" else "INFO"
         detail = f": {result.error}" if result.error else ""
-        rec.log(E.EVENTS, rr.TextLog(f"episode ended: {result.outcome}{detail}", level=level))
+        self._buffer.add(
+            E.EVENTS, TEXT, *self._last_time, (f"episode ended: {result.outcome}{detail}", level)
+        )
         path = self.path
         self._close()
         if self.config.mode == "failures" and result.outcome == "success":
@@ -204,10 +237,17 @@ class EpisodeRecorder:
         """Stop recording the current episode (keeping what was written)."""
         self._close()
 
+    def _write(self) -> None:
+        """Send the buffered steps and wait until they are in the file."""
+        self._buffer.send(self._rec)
+        self._rec.flush()
+        self._since_flush = 0
+
     def _close(self) -> None:
         if self._rec is not None:
-            self._rec.flush()
+            self._write()
             self._rec.disconnect()
+            _OPEN.discard(self)
         self._rec = None
         self._steps = None
         self._scene = None

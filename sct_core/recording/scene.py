@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import contextlib
 import io
+import warnings
 
 import cv2
 import mujoco
 import numpy as np
 import rerun as rr
 from rerun_loader_mjcf import MJCFLogger
+
+from sct_core.recording.columns import TRANSFORM, ColumnBuffer
 
 
 def quat_wxyz_to_xyzw(quat: np.ndarray) -> np.ndarray:
@@ -64,25 +67,35 @@ class SceneLogger:
         self.model = model
         self._logger = _ShrunkTextureLogger(model, prefix, max_texture)
         self.moving_bodies = np.flatnonzero(model.body_weldid != 0)
+        self._last: np.ndarray | None = None  # (moving bodies, 7) poses last buffered
         self.body_paths = [self._logger.paths.body_path(_body_name(model, b)) for b in range(model.nbody)]
 
     def log_geometry(self, rec: rr.RecordingStream) -> None:
         """Log every visual geom once and the model's initial body poses."""
-        with contextlib.redirect_stdout(io.StringIO()):  # the loader prints when it skips a plane
-            self._logger.log_model(recording=rec)
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):  # the loader prints when it skips a plane
+                self._logger.log_model(recording=rec)
+        except NotImplementedError as err:  # a geom type the loader cannot draw (hfield, sdf)
+            warnings.warn(f"scene geometry in the recording is incomplete: {err}", stacklevel=2)
         self._log_untextured_planes(rec)
 
-    def log_poses(self, rec: rr.RecordingStream, xpos: np.ndarray, xquat: np.ndarray) -> None:
-        """Log the world poses (xpos (nbody, 3), xquat (nbody, 4) wxyz) of the moving bodies."""
+    def add_poses(
+        self, buffer: ColumnBuffer, step: int, sim_time: float, xpos: np.ndarray, xquat: np.ndarray
+    ) -> None:
+        """Buffer the world poses (xpos (nbody, 3), xquat (nbody, 4) wxyz) of the moving bodies
+        whose pose changed since they were last logged (the viewer holds the last pose)."""
         nbody = self.model.nbody
         if np.shape(xpos) != (nbody, 3) or np.shape(xquat) != (nbody, 4):
             raise ValueError(
                 f"body poses must have shapes ({nbody}, 3) and ({nbody}, 4) for this model, "
                 f"got {np.shape(xpos)} and {np.shape(xquat)}"
             )
-        quats = quat_wxyz_to_xyzw(xquat)
-        for b in self.moving_bodies:
-            rec.log(self.body_paths[b], rr.Transform3D(translation=xpos[b], quaternion=quats[b]))
+        pose = np.concatenate([xpos, quat_wxyz_to_xyzw(xquat)], axis=1)[self.moving_bodies]
+        changed = np.ones(len(pose), bool) if self._last is None else np.any(pose != self._last, axis=1)
+        for k in np.flatnonzero(changed):
+            entity = self.body_paths[self.moving_bodies[k]]
+            buffer.add(entity, TRANSFORM, step, sim_time, (pose[k, :3], pose[k, 3:]))
+        self._last = pose
 
     def _log_untextured_planes(self, rec: rr.RecordingStream) -> None:
         model, paths = self.model, self._logger.paths

@@ -9,19 +9,29 @@ import numpy as np
 import rerun as rr
 
 from sct_core.recording import entities as E
+from sct_core.recording.columns import CLEAR, JPEG, SCALARS, SEGMENT, TEXT, ColumnBuffer
 from sct_core.records import StepRecord
 
 
-def encode_jpeg(image: np.ndarray, quality: int) -> rr.EncodedImage:
-    """JPEG-encode an upright uint8 RGB (H, W, 3) or grey (H, W) image."""
+def encode_jpeg(image: np.ndarray, quality: int, max_side: int | None = None) -> bytes:
+    """JPEG bytes of an upright uint8 RGB (H, W, 3) or grey (H, W) image, first shrunk so its
+    longer side is at most `max_side` pixels (never enlarged)."""
     img = np.asarray(image)
     if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
         raise ValueError(f"image must be uint8 (H, W, 3) RGB or (H, W) grey, got {img.dtype} {img.shape}")
+    h, w = img.shape[:2]
+    if max_side is not None and max(h, w) > max_side:
+        scale = max_side / max(h, w)
+        img = cv2.resize(
+            img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA
+        )
     bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img  # OpenCV encodes BGR
-    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    ok, buf = cv2.imencode(
+        ".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality), cv2.IMWRITE_JPEG_OPTIMIZE, 1]
+    )
     if not ok:
         raise RuntimeError(f"JPEG encoding failed for an image of shape {img.shape}")
-    return rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg")
+    return buf.tobytes()
 
 
 def step_scalars(record: StepRecord) -> dict[str, list[float]]:
@@ -57,51 +67,55 @@ def event_level(text: str) -> str:
 
 
 class StepLogger:
-    """Logs `StepRecord`s to one recording; remembers what it needs between steps (the previous
-    path points, which success image is shown)."""
+    """Turns `StepRecord`s into buffered rows; remembers what it needs between steps (the
+    previous path points, which success image is shown)."""
 
-    def __init__(self, rec: rr.RecordingStream, jpeg_quality: int) -> None:
-        self.rec = rec
+    def __init__(
+        self, buffer: ColumnBuffer, jpeg_quality: int, cameras: tuple[str, ...], max_side: int | None
+    ) -> None:
+        self.buffer = buffer
         self.jpeg_quality = jpeg_quality
+        self.cameras = cameras
+        self.max_side = max_side
         self._prev: dict[str, np.ndarray] = {}
         self._nearest_index: int | None = None
 
-    def log_series_names(self) -> None:
-        """Name every series once (static), so plots show `original`/`final` etc."""
+    @staticmethod
+    def log_static(rec: rr.RecordingStream) -> None:
+        """Name every series and colour both paths once (static)."""
         for entity, names in E.SERIES.items():
-            self.rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
+            rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
         for entity, color in E.PATH_COLORS.items():
-            self.rec.log(entity, rr.LineStrips3D.from_fields(colors=[color], radii=[0.002]), static=True)
+            rec.log(entity, rr.LineStrips3D.from_fields(colors=[color], radii=[0.002]), static=True)
 
-    def log(self, record: StepRecord) -> None:
-        rec = self.rec
-        rec.set_time(E.STEP, sequence=record.step)
-        rec.set_time(E.SIM_TIME, duration=record.sim_time)
+    def add(self, record: StepRecord) -> None:
+        add = self.buffer.add
+        step, t = record.step, record.sim_time
         for entity, values in step_scalars(record).items():
-            rec.log(entity, rr.Scalars(values))
-        for name, image in record.images.items():
-            rec.log(E.camera_entity(name), encode_jpeg(image, self.jpeg_quality))
-        self._log_path(E.PATH_EXECUTED, record.eef_pos)
-        self._log_path(E.PATH_BARE, record.bare_eef_pos)
-        self._log_nearest(record)
+            add(entity, SCALARS, step, t, values)
+        for name in self.cameras:
+            if name not in record.images:
+                raise ValueError(f"camera {name!r} is not in the step record (has {sorted(record.images)})")
+            jpeg = encode_jpeg(record.images[name], self.jpeg_quality, self.max_side)
+            add(E.camera_entity(name), JPEG, step, t, jpeg)
+        for entity, point in ((E.PATH_EXECUTED, record.eef_pos), (E.PATH_BARE, record.bare_eef_pos)):
+            p = np.asarray(point, dtype=np.float32).reshape(3)
+            # one segment from the previous point: the view's time range draws the whole path
+            add(entity, SEGMENT, step, t, np.stack([self._prev.get(entity, p), p]))
+            self._prev[entity] = p
+        self._add_nearest(record)
         for text in record.events:
-            rec.log(E.EVENTS, rr.TextLog(text, level=event_level(text)))
+            add(E.EVENTS, TEXT, step, t, (text, event_level(text)))
 
-    def _log_path(self, entity: str, point: np.ndarray) -> None:
-        """One segment from the previous point (the view's time range draws the whole path)."""
-        p = np.asarray(point, dtype=np.float32).reshape(3)
-        prev = self._prev.get(entity, p)
-        self.rec.log(entity, rr.LineStrips3D([np.stack([prev, p])]))
-        self._prev[entity] = p
-
-    def _log_nearest(self, record: StepRecord) -> None:
+    def _add_nearest(self, record: StepRecord) -> None:
         """The best-matching success image, logged only when the match changes."""
         term = record.termination
         index = term.best_index if term is not None and term.top_images and term.best_index >= 0 else None
         if index == self._nearest_index:
             return
         if index is None:
-            self.rec.log(E.NEAREST_SUCCESS, rr.Clear(recursive=False))
+            self.buffer.add(E.NEAREST_SUCCESS, CLEAR, record.step, record.sim_time, None)
         else:
-            self.rec.log(E.NEAREST_SUCCESS, encode_jpeg(term.top_images[0], self.jpeg_quality))
+            jpeg = encode_jpeg(term.top_images[0], self.jpeg_quality, self.max_side)
+            self.buffer.add(E.NEAREST_SUCCESS, JPEG, record.step, record.sim_time, jpeg)
         self._nearest_index = index

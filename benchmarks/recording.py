@@ -1,0 +1,161 @@
+"""Rerun recording cost: logging time per step and file size of a 300-step episode, measured next
+to the env step time of the same run (targets: <= 2 ms/step, <= 0.5 MB per episode).
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/recording.py [--steps 300] [--suite goal]
+
+Each row runs one real episode on the embedded tabletop benchmark through the SCT runner, with
+the recorder as observer; the policy is a fixed smooth sweep (no early success, so every episode
+lasts exactly --steps steps). "log" is the time spent in the recorder's `on_step`, "end" the
+compaction when the episode ends; sizes are read back from the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from sct_core.config import SCTConfig
+from sct_core.controller import SCTController
+from sct_core.envs.base import TaskSpec, make_env
+from sct_core.features import features_for
+from sct_core.memory import ExperienceMemory
+from sct_core.recording import EpisodeRecorder, RecorderConfig, read_recording
+from sct_core.runner import Episode
+
+
+class SweepPolicy:
+    """A deterministic smooth sweep over the table with the gripper toggling now and then."""
+
+    name = "sweep"
+
+    def reset(self, task: TaskSpec, seed: int) -> None:
+        self._t = 0
+
+    def act(self, obs) -> np.ndarray:
+        t = self._t = self._t + 1
+        grip = 1.0 if (t // 40) % 2 else -1.0
+        return np.array(
+            [0.5 * np.sin(0.05 * t), 0.5 * np.cos(0.07 * t), 0.3 * np.sin(0.03 * t), 0, 0, 0, grip]
+        )
+
+
+class TimedRecorder:
+    """Times the recorder's calls from outside."""
+
+    def __init__(self, recorder: EpisodeRecorder) -> None:
+        self.recorder = recorder
+        self.step_s: list[float] = []
+        self.start_s = self.end_s = 0.0
+        self.path: Path | None = None
+
+    def on_episode_start(self, meta, env) -> None:
+        t = time.perf_counter()
+        self.recorder.on_episode_start(meta, env)
+        self.start_s = time.perf_counter() - t
+
+    def on_step(self, record) -> None:
+        t = time.perf_counter()
+        self.recorder.on_step(record)
+        self.step_s.append(time.perf_counter() - t)
+
+    def on_episode_end(self, result) -> None:
+        self.path = self.recorder.path  # the file of this episode
+        t = time.perf_counter()
+        self.recorder.on_episode_end(result)
+        self.end_s = time.perf_counter() - t
+
+
+@dataclass(frozen=True)
+class Case:
+    label: str
+    cameras: tuple[str, ...]
+    config: dict
+
+
+def run_case(case: Case, suite: str, steps: int, directory: Path) -> dict:
+    env = make_env("embedded", suite, cameras=case.cameras)
+    try:
+        policy = SweepPolicy()
+        cfg = SCTConfig()
+        controller = SCTController(cfg, ExperienceMemory(), features_for(policy, cfg), env.action_spec)
+        timed = TimedRecorder(EpisodeRecorder(RecorderConfig(directory=directory, **case.config)))
+        episode = Episode(env, policy, controller, 0, 0, seed=0, observers=[timed], max_steps=steps)
+        episode.start()
+        while not episode.done:
+            episode.step()
+        if episode.result.outcome == "error":
+            raise RuntimeError(episode.result.error)
+        env_s = np.array([r.timings["env"] for r in episode.records])
+    finally:
+        env.close()
+    rec = read_recording(timed.path)
+    size = timed.path.stat().st_size
+    image_bytes = sum(len(b) for frames in rec.images.values() for b in frames.values())
+    log = np.array(timed.step_s)
+    return {
+        "case": case.label,
+        "steps": rec.num_steps,
+        "env_ms": 1e3 * env_s.mean(),
+        "log_ms": 1e3 * log.mean(),
+        "log_p95_ms": 1e3 * np.percentile(log, 95),
+        "start_ms": 1e3 * timed.start_s,
+        "end_ms": 1e3 * timed.end_s,
+        "size_mb": size / 1e6,
+        "images_mb": image_bytes / 1e6,
+    }
+
+
+CASES = (
+    Case("default: 2 cameras 224², q85, flush every step", ("agentview", "wrist"), {}),
+    Case("flush every 10 steps", ("agentview", "wrist"), {"flush_every": 10}),
+    Case("1 camera 224², q85", ("agentview",), {}),
+    Case("1 camera 224², q50", ("agentview",), {"jpeg_quality": 50}),
+    Case("no scene geometry / transforms", ("agentview",), {"scene": False}),
+)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--suite", default="goal", help="embedded suite (goal allows 300 steps)")
+    args = parser.parse_args()
+    table = Table(title=f"Rerun recording, {args.steps}-step episodes, embedded {args.suite!r}")
+    for col in (
+        "case",
+        "steps",
+        "env ms/step",
+        "log ms/step",
+        "log p95",
+        "start ms",
+        "end ms",
+        "file MB",
+        "of which images",
+    ):
+        table.add_column(col, justify="left" if col == "case" else "right")
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in CASES:
+            r = run_case(case, args.suite, args.steps, Path(tmp))
+            table.add_row(
+                r["case"],
+                str(r["steps"]),
+                f"{r['env_ms']:.1f}",
+                f"{r['log_ms']:.2f}",
+                f"{r['log_p95_ms']:.2f}",
+                f"{r['start_ms']:.0f}",
+                f"{r['end_ms']:.0f}",
+                f"{r['size_mb']:.3f}",
+                f"{r['images_mb']:.3f}",
+            )
+    Console().print(table)
+    print("targets: log <= 2 ms/step, file <= 0.5 MB per 300-step episode")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,61 @@
+"""Per-step values buffered in Python and sent to Rerun as one columnar chunk per entity.
+
+One `rr.log` call costs tens of microseconds and a recording has ~30 entities per step, so the
+recorder buffers a few steps and sends each entity's rows with one `send_columns` call.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+import rerun as rr
+
+from sct_core.recording import entities as E
+
+SCALARS, JPEG, SEGMENT, TRANSFORM, TEXT, CLEAR = "scalars", "jpeg", "segment", "transform", "text", "clear"
+
+
+def _columns(kind: str, rows: list):
+    if kind == SCALARS:  # rows: k floats each -> one rr.Scalars batch of k per step
+        return rr.Scalars.columns(scalars=np.asarray(rows, dtype=np.float64))
+    if kind == JPEG:  # rows: JPEG bytes
+        return rr.EncodedImage.columns(blob=rows, media_type=["image/jpeg"] * len(rows))
+    if kind == SEGMENT:  # rows: (2, 3) arrays, one line strip per step
+        return rr.LineStrips3D.columns(strips=rows).partition([1] * len(rows))
+    if kind == TRANSFORM:  # rows: (translation (3,), quaternion xyzw (4,))
+        translations, quaternions = zip(*rows, strict=True)
+        return rr.Transform3D.columns(
+            translation=np.asarray(translations), quaternion=np.asarray(quaternions)
+        )
+    if kind == TEXT:  # rows: (text, level)
+        texts, levels = zip(*rows, strict=True)
+        return rr.TextLog.columns(text=list(texts), level=list(levels))
+    if kind == CLEAR:
+        return rr.Clear.columns(is_recursive=[False] * len(rows))
+    raise ValueError(f"unknown column kind {kind!r}")
+
+
+class ColumnBuffer:
+    """Rows waiting to be sent, grouped by (entity, kind), each with its step and sim time."""
+
+    def __init__(self) -> None:
+        self._rows: dict[tuple[str, str], tuple[list[int], list[float], list]] = defaultdict(
+            lambda: ([], [], [])
+        )
+
+    def add(self, entity: str, kind: str, step: int, sim_time: float, value) -> None:
+        steps, times, rows = self._rows[(entity, kind)]
+        steps.append(step)
+        times.append(sim_time)
+        rows.append(value)
+
+    def __len__(self) -> int:
+        return sum(len(steps) for steps, _, _ in self._rows.values())
+
+    def send(self, rec: rr.RecordingStream) -> None:
+        """Send every buffered row (one chunk per entity and kind) and empty the buffer."""
+        for (entity, kind), (steps, times, rows) in self._rows.items():
+            indexes = [rr.TimeColumn(E.STEP, sequence=steps), rr.TimeColumn(E.SIM_TIME, duration=times)]
+            rec.send_columns(entity, indexes=indexes, columns=_columns(kind, rows))
+        self._rows.clear()

@@ -11,7 +11,13 @@ task's list). Unless `--frozen-memory`, each row then learns online from its own
 
 from __future__ import annotations
 
+import os
 import sys
+
+# Per-step numpy work here is small mat-vecs; OpenBLAS threads only fight the episode workers for
+# cores (measured 10x slower mat-vecs on a loaded 2-core machine). Effective when this module is
+# the first to import numpy, as under `vla-sct eval`; workers inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal

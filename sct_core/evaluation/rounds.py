@@ -168,6 +168,7 @@ class PoolBackend:
     """A pool of `workers` spawned processes (spawn: no MuJoCo/EGL state is forked)."""
 
     def __init__(self, workers: int) -> None:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # spawned children read it at numpy import
         self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
     def run(self, items: Sequence[tuple[EpisodeJob, ExperienceMemory]]) -> Iterator[tuple[int, Output]]:
@@ -191,6 +192,7 @@ class RayBackend:
         self._ray = ray
         self._owns = not ray.is_initialized()
         if self._owns:
+            os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
             env = {"env_vars": {k: v for k, v in os.environ.items() if k in _FORWARD_ENV}}
             if address:
                 ray.init(address=address, runtime_env=env, log_to_driver=False)
@@ -211,7 +213,13 @@ class RayBackend:
             self._ray.shutdown()
 
 
-_FORWARD_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")
+_FORWARD_ENV = (
+    "MUJOCO_GL",
+    "PYOPENGL_PLATFORM",
+    "HF_HUB_OFFLINE",
+    "TRANSFORMERS_OFFLINE",
+    "OPENBLAS_NUM_THREADS",
+)
 
 
 def make_backend(backend: str, workers: int, ray_address: str | None = None):

@@ -58,8 +58,8 @@ class TabletopEnv:
             raise ValueError(f"image_size must be an int in [16, 640], got {image_size!r}")
         cameras = tuple(cameras)
         bad = [c for c in cameras if c not in CAMERAS]
-        if bad or not cameras:
-            raise ValueError(f"cameras must be a non-empty subset of {CAMERAS}, got {cameras!r}")
+        if bad:
+            raise ValueError(f"cameras must be a subset of {CAMERAS} (empty: no images), got {cameras!r}")
         if not isinstance(seed_offset, int) or seed_offset < 0:
             raise ValueError(f"seed_offset must be a non-negative int, got {seed_offset!r}")
         self.suite = suite

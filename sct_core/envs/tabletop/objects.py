@@ -42,6 +42,10 @@ class ObjectSpec:
     def half_height(self) -> float:
         return self.size[2]
 
+    def contact_xml(self) -> str:
+        """Contact exclusions: a drawer slides inside its (fixed) cabinet without touching it."""
+        return f'<exclude body1="{self.name}" body2="{self.name}_drawer"/>' if self.kind == "cabinet" else ""
+
     def xml(self) -> str:
         """The body (at the origin; the env places it) with its geoms and, if movable, a free joint."""
         rgba = " ".join(f"{c:g}" for c in self.rgba)
@@ -132,9 +136,11 @@ def _cabinet(o: ObjectSpec, rgba: str) -> str:
     drawer = _geom(f"{o.name}_d0", "box", f"{dx} {dy} {t / 2}", f"0 0 {-dz + t / 2}", front, _OBJ)
     drawer += _walls(f"{o.name}_d", dx, dy, dz * 0.6, t, front, z0=-dz * 0.4)
     drawer += _geom(f"{o.name}_front", "box", f"{t / 2} {hy} {hz}", f"{hx - t / 2} 0 0", front, _OBJ)
-    hpos = f"{hx + 0.02} 0 0"
-    drawer += _geom(f"{o.name}_handle", "box", "0.02 0.012 0.01", hpos, "0.75 0.75 0.78 1", _OBJ)
-    drawer += f'<site name="{o.name}_handle" pos="{hpos}" size="0.006" group="4"/>'
+    # The handle sticks out 5 cm so that the hand can pinch its tip (the site) clear of the front.
+    drawer += _geom(
+        f"{o.name}_handle", "box", "0.025 0.012 0.01", f"{hx + 0.025} 0 0", "0.75 0.75 0.78 1", _OBJ
+    )
+    drawer += f'<site name="{o.name}_handle" pos="{hx + 0.036} 0 0" size="0.006" group="4"/>'
     slide = (
         f'<joint name="{o.name}_slide" type="slide" axis="1 0 0" range="0 {DRAWER_TRAVEL}" damping="8" '
         'frictionloss="0.5" armature="0.05"/>'

@@ -56,7 +56,7 @@ def _finger(side: str, quat: str) -> str:
         f'<joint name="finger_{side}" type="slide" axis="0 1 0" range="0 {FINGER_OPEN}" class="finger"/>'
         '<geom type="box" size="0.008 0.006 0.012" pos="0 0.012 0.006" rgba="0.25 0.25 0.25 1" '
         'class="visual"/>'
-        f'<geom name="{side}_pad" type="box" size="0.01 0.006 0.02" pos="0 0.007 0.03" '
+        f'<geom name="{side}_pad" type="box" size="0.018 0.006 0.02" pos="0 0.007 0.03" '
         'rgba="0.15 0.15 0.15 1" class="pad"/></body>'
     )
 

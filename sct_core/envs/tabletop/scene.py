@@ -30,8 +30,8 @@ def scene_xml(objects: tuple[ObjectSpec, ...]) -> str:
     """The whole model as an MJCF string. Objects start at the origin; the env lays them out."""
     defaults, robot, actuators = robot_xml(ROBOT_BASE)
     # Front camera above the table edge looking back at the robot, like LIBERO's agentview.
-    agent_pos = np.array([0.62, 0.0, TABLE_Z + 0.62])
-    agent_axes = _look_at(agent_pos, np.array([-0.18, 0.0, TABLE_Z - 0.05]))
+    agent_pos = np.array([0.68, 0.0, TABLE_Z + 0.58])
+    agent_axes = _look_at(agent_pos, np.array([-0.3, 0.0, TABLE_Z + 0.08]))
     tx, ty = TABLE_HALF
     bodies = "".join(o.xml() for o in objects)
     legs = "".join(
@@ -74,6 +74,7 @@ def scene_xml(objects: tuple[ObjectSpec, ...]) -> str:
     {robot}
     {bodies}
   </worldbody>
+  <contact>{"".join(o.contact_xml() for o in objects)}</contact>
   <actuator>{actuators}</actuator>
 </mujoco>
 """

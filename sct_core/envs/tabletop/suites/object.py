@@ -22,7 +22,7 @@ ITEMS = (
 )
 BASKET = ObjectSpec("basket", "basket", (0.08, 0.08, 0.04), (0.55, 0.42, 0.25, 1.0), 0.8, "basket")
 # A 3x3 grid of item slots on the left and front of the table; the basket sits on the right.
-SLOTS = [(x, y) for x in (-0.24, -0.1, 0.04) for y in (-0.28, -0.14, 0.0)]
+SLOTS = [(x, y) for x in (-0.22, -0.08, 0.06) for y in (-0.28, -0.14, 0.0)]
 
 
 def _layout(task: int) -> tuple[Placement, ...]:

@@ -67,7 +67,7 @@ _LAYOUTS = [
     (
         "at the back of the table",
         {
-            "bowl_1": (-0.26, 0.0),
+            "bowl_1": (-0.21, 0.0),
             "bowl_2": (0.02, 0.12),
             "plate": (-0.04, -0.14),
             "cookie_box": (0.05, -0.3),

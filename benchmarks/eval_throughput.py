@@ -44,8 +44,8 @@ def main() -> None:
     ap.add_argument("--episodes-per-task", type=int, default=4)
     ap.add_argument("--backends", default="local,ray")
     args = ap.parse_args()
-    base = ["--suite", args.suite, "--tasks", *args.tasks.split(","), "--episodes-per-task",
-            str(args.episodes_per_task), "--modules", "all", "--record", "none", "--round-size", "4"]  # fmt: skip
+    base = ["--suite", args.suite, "--tasks", *args.tasks.split(","), "--modules", "all"]
+    base += ["--episodes-per-task", str(args.episodes_per_task), "--record", "none", "--round-size", "4"]
     n = args.episodes_per_task * len(args.tasks.split(","))
     table = Table(
         title=f"eval throughput: {n} episodes ({args.suite}, tasks {args.tasks}), {os.cpu_count()} CPUs"

@@ -96,15 +96,21 @@ class _TaskStore:
 
     def __init__(self, width: int, shape: tuple[int, ...]) -> None:
         self.width, self.shape = width, shape
-        self.rows = np.empty((8, width), dtype=np.float32)
+        self.rows = np.empty((0, width), dtype=np.float32)
         self.count = 0
         self.images: list[np.ndarray] = []
 
-    def append(self, row: np.ndarray, image: np.ndarray) -> None:
-        if self.count == len(self.rows):  # amortised O(1) growth
-            grown = np.empty((2 * len(self.rows), self.width), dtype=np.float32)
+    def reserve(self, extra: int) -> None:
+        """Room for `extra` more rows; growth by 1.5x keeps appends amortised O(1) without
+        doubling a multi-GB matrix."""
+        need = self.count + extra
+        if need > len(self.rows):
+            grown = np.empty((max(need, len(self.rows) * 3 // 2 + 8), self.width), dtype=np.float32)
             grown[: self.count] = self.rows[: self.count]
             self.rows = grown
+
+    def append(self, row: np.ndarray, image: np.ndarray) -> None:
+        self.reserve(1)
         self.rows[self.count] = row
         self.count += 1
         self.images.append(image)
@@ -132,30 +138,41 @@ class TerminationDetector:
     def threshold(self, value: float) -> None:
         self._threshold = check_unit_interval("threshold", value)
 
-    def _vector(self, image, store: _TaskStore | None) -> np.ndarray:
+    def vector(self, image, task: str) -> np.ndarray:
+        """The preprocessed, standardised float32 vector of an image (checked against the task's
+        memories); `scores_of` takes it, so one query image is prepared once for several lookups."""
+        store = self._stores.get(task)
         shape = np.shape(image)
         if store is not None and shape != store.shape:
             raise ValueError(f"image must have shape {store.shape} like this task's memories, got {shape}")
         return _standardize(self.preprocess(image)).astype(np.float32)
 
-    def add(self, image, task: str) -> None:
-        """Remember a success image of `task` (the array is kept by reference for `image()`)."""
-        store = self._stores.get(task)
-        row = self._vector(image, store)
-        if store is None:
-            store = self._stores[task] = _TaskStore(len(row), np.shape(image))
-        store.append(row, np.asarray(image))
-
-    def extend(self, images, task: str) -> None:
-        """Remember several success images (k, H, W, C) of `task`, in order."""
-        for img in images:
-            self.add(img, task)
-
-    def _scores(self, image, task: str) -> np.ndarray:
+    def scores_of(self, x: np.ndarray, task: str) -> np.ndarray:
+        """Similarities (N,) of a `vector` to each of the task's N memories: one mat-vec."""
         store = self._stores.get(task)
         if store is None:
             return np.zeros(0)
-        return store.scores(self._vector(image, store))
+        if np.shape(x) != (store.width,) or np.asarray(x).dtype != np.float32:
+            raise ValueError(f"x must be a float32 vector of shape ({store.width},), got {np.shape(x)}")
+        return store.scores(x)
+
+    def add(self, image, task: str) -> None:
+        """Remember a success image of `task` (the array is kept by reference for `image()`)."""
+        self.extend([image], task)
+
+    def extend(self, images, task: str) -> None:
+        """Remember several success images (a (k, H, W, C) array or a list) of `task`, in order."""
+        for i, img in enumerate(images):
+            row = self.vector(img, task)
+            store = self._stores.get(task)
+            if store is None:
+                store = self._stores[task] = _TaskStore(len(row), np.shape(img))
+            if i == 0:
+                store.reserve(len(images))
+            store.append(row, np.asarray(img))
+
+    def _scores(self, image, task: str) -> np.ndarray:
+        return self.scores_of(self.vector(image, task), task) if task in self._stores else np.zeros(0)
 
     def best_match(self, image, task: str) -> Match:
         """Highest-similarity memory of `task` (NO_MATCH when it has none)."""
@@ -184,6 +201,13 @@ class TerminationDetector:
     def image(self, task: str, index: int) -> np.ndarray:
         """The remembered image behind a match."""
         return self._stores[task].images[index]
+
+    def matrix(self, task: str) -> np.ndarray:
+        """Read-only view (N, n) float32 of the task's standardised memories (what `scores_of` reads)."""
+        store = self._stores.get(task)
+        view = (store.rows[: store.count] if store else np.zeros((0, 0), np.float32)).view()
+        view.flags.writeable = False
+        return view
 
     def num_memories(self, task: str) -> int:
         store = self._stores.get(task)

@@ -148,7 +148,6 @@ def smoothness_from_jerk(translational: float, angular: float, mu: float, w_rot:
     return float(np.exp(-mu * (translational + w_rot * angular)))
 
 
-# Defaults fitted on the embedded benchmark's expert vs degraded windows: see docs/calibration.md.
 @dataclass(frozen=True)
 class TrajectoryConfig:
     """Coefficients of Eq. 1-3 and the weights of the quality mean (all >= 0).
@@ -158,11 +157,13 @@ class TrajectoryConfig:
     smoothness) weights of the quality mean; eps: see `total_curvature` / `total_torsion`.
     """
 
-    a: float = 0.1
-    b: float = 0.05
-    k: float = 0.5
-    mu: float = 1e-3
-    w_rot: float = 0.1
+    # Defaults fitted by `vla-sct calibrate` on the embedded benchmark's clean-expert vs degraded
+    # 24-step windows at 20 Hz: see docs/calibration.md for the command and the tables.
+    a: float = 0.0118
+    b: float = 0.000991
+    k: float = 0.749
+    mu: float = 8.21e-06
+    w_rot: float = 0.154
     weights: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
     eps: float = DEFAULT_EPS
 

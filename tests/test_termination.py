@@ -73,6 +73,10 @@ def test_detector_scores_match_naive_corrcoef(pre):
     np.testing.assert_allclose([m.score for m in top], np.sort(naive)[::-1], atol=1e-5)
     best = det.best_match(query, "t")
     assert best.index == 4 and best == top[0]
+    x = det.vector(query, "t")
+    np.testing.assert_array_equal(np.sort(det.scores_of(x, "t"))[::-1], [m.score for m in top])
+    with pytest.raises(ValueError, match="x must be a float32 vector"):
+        det.scores_of(x.astype(np.float64), "t")
     assert [m.index for m in det.top_k(query, "t", 3)] == [m.index for m in top[:3]]
 
 

@@ -3,6 +3,7 @@ retries, dead and hung servers. Real uvicorn on 127.0.0.1 (a thread, and once th
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -169,12 +170,13 @@ def test_malformed_requests_get_4xx_and_the_server_keeps_serving(openvla_server)
     # a chunked body without content-length is capped while streaming
     response = httpx.post(openvla_server.url + "/act", content=iter([b"x" * (1 << 19)] * 4), timeout=10)
     assert response.status_code == 413
-    # still serving, including OpenVLA's {"encoded": ...} form
+    # still serving, including OpenVLA's {"encoded": ...} form, which deploy.py answers double-encoded
     ok = json_numpy.dumps({"image": img, "instruction": "pick up the bowl"})
-    for body in (ok.encode(), json_numpy.dumps({"encoded": ok}).encode()):
-        response = _post(openvla_server, body)
-        assert response.status_code == 200
-        assert json_numpy.loads(response.text).shape == (7,)
+    plain = _post(openvla_server, ok.encode())
+    assert plain.status_code == 200 and json_numpy.loads(plain.text).shape == (7,)
+    double = _post(openvla_server, json_numpy.dumps({"encoded": ok}).encode())
+    assert double.status_code == 200 and isinstance(json.loads(double.text), str)
+    np.testing.assert_array_equal(json_numpy.loads(json.loads(double.text)), json_numpy.loads(plain.text))
 
 
 # --- client failure handling ------------------------------------------------------------------------
@@ -183,6 +185,7 @@ class FakeDeploy:
 
     def __init__(self):
         self.answer, self.status, self.fail_first, self.calls = np.zeros(7), 200, 0, 0
+        self.double = False
         app = FastAPI()
 
         @app.post("/act")
@@ -193,7 +196,8 @@ class FakeDeploy:
                 return Response("busy", status_code=503)
             if self.status != 200:
                 return JSONResponse({"detail": "bad"}, status_code=self.status)
-            return Response(json_numpy.dumps(self.answer), media_type="application/json")
+            text = json_numpy.dumps(self.answer)
+            return Response(json.dumps(text) if self.double else text, media_type="application/json")
 
         self.server = RunningServer(app)
 
@@ -221,6 +225,13 @@ def test_unusable_answers_raise_without_retry(fake, answer, message):
     with pytest.raises(RemotePolicyError, match=message):
         remote.act(_obs())
     assert fake.calls == 1
+
+
+@pytest.mark.parametrize("double", [False, True])
+def test_client_reads_single_and_double_encoded_answers(fake, double):
+    fake.double, fake.answer = double, np.array([0.5, -0.5, 0, 0, 0, 0.25, 0.0])
+    remote = RemotePolicy(fake.server.url, send_state=False)
+    np.testing.assert_array_equal(remote.act(_obs()), [0.5, -0.5, 0, 0, 0, 0.25, 1.0])  # 0 = close -> +1
 
 
 def test_retries_503_with_backoff_then_succeeds(fake):

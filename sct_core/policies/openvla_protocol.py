@@ -2,8 +2,9 @@
 
 OpenVLA's protocol: a JSON body encoded with `json_numpy`, `{"image": uint8 HxWx3, "instruction":
 str, "unnorm_key": optional str}` or `{"encoded": <that body as a json_numpy string>}`; the answer is
-the raw action array (OpenVLA's gripper convention, see `openvla_conventions`) or the string
-`"error"`. The server does no image preprocessing: the client does it.
+the raw action array (OpenVLA's gripper convention, see `openvla_conventions`), encoded a second
+time (a JSON string holding the json_numpy text) when the request was, or the string `"error"`.
+The server does no image preprocessing: the client does it.
 
 vla-sct's extension (optional fields, ignored by OpenVLA's server): privileged policies such as the
 scripted stand-in cannot act from a picture, so our client may also send
@@ -15,6 +16,7 @@ episode id tells it when to reset the policy.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, fields
 
 import json_numpy
@@ -41,6 +43,7 @@ class ActRequest:
     unnorm_key: str | None = None
     episode: dict | None = None  # vla-sct extension, validated by `episode_from_request`
     state: dict | None = None  # vla-sct extension, validated by `observation_from_request`
+    encoded: bool = False  # the body used the {"encoded": ...} form: answer double-encoded too
 
 
 # --- client side ----------------------------------------------------------------------------------
@@ -82,9 +85,11 @@ def state_payload(obs: Observation) -> dict:
 # --- server side ----------------------------------------------------------------------------------
 def decode_request(body: bytes) -> ActRequest:
     """Parse and validate a `POST /act` body; raises `ProtocolError` (400 bad JSON, 422 bad fields)."""
+    encoded = False
     try:
         payload = json_numpy.loads(body)
         if isinstance(payload, dict) and "encoded" in payload:
+            encoded = True
             if not isinstance(payload["encoded"], str):
                 raise ProtocolError("'encoded' must be a json_numpy string")
             payload = json_numpy.loads(payload["encoded"])
@@ -114,7 +119,21 @@ def decode_request(body: bytes) -> ActRequest:
     for name in ("episode", "state"):
         if payload.get(name) is not None and not isinstance(payload[name], dict):
             raise ProtocolError(f"'{name}' must be an object, got {type(payload[name]).__name__}")
-    return ActRequest(image, instruction, unnorm_key, payload.get("episode"), payload.get("state"))
+    return ActRequest(image, instruction, unnorm_key, payload.get("episode"), payload.get("state"), encoded)
+
+
+def encode_answer(action: np.ndarray, double: bool = False) -> str:
+    """The answer body: the json_numpy action, or (`double`) a JSON string holding that text."""
+    text = json_numpy.dumps(action)
+    return json.dumps(text) if double else text
+
+
+def decode_answer(text: str):
+    """The action (or the string "error") from an answer body, single- or double-encoded."""
+    answer = json_numpy.loads(text)
+    if isinstance(answer, str) and answer != "error":
+        answer = json_numpy.loads(answer)
+    return answer
 
 
 def _vector(d: dict, key: str, size: int, where: str) -> np.ndarray:

@@ -19,12 +19,11 @@ from dataclasses import dataclass
 from urllib.parse import urlsplit
 
 import httpx
-import json_numpy
 import numpy as np
 
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec
 from sct_core.policies.openvla_conventions import RESIZE_MODES, check_action, gripper_to_env, preprocess_image
-from sct_core.policies.openvla_protocol import encode_request, episode_payload, state_payload
+from sct_core.policies.openvla_protocol import decode_answer, encode_request, episode_payload, state_payload
 
 RETRY_STATUS = (502, 503, 504)
 
@@ -132,7 +131,7 @@ class RemotePolicy:
 
     def _parse(self, response: httpx.Response) -> np.ndarray:
         try:
-            answer = json_numpy.loads(response.text)
+            answer = decode_answer(response.text)
         except Exception as exc:
             raise RemotePolicyError(f"server answer is not json_numpy JSON: {response.text[:200]!r}") from exc
         if isinstance(answer, str):

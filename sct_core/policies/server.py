@@ -25,7 +25,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-import json_numpy
 import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse, Response
@@ -39,6 +38,7 @@ from sct_core.policies.openvla_protocol import (
     ActRequest,
     ProtocolError,
     decode_request,
+    encode_answer,
     episode_from_request,
     observation_from_request,
 )
@@ -162,7 +162,7 @@ def build_app(served: ServedPolicy, max_body_bytes: int = 8 << 20):
         except Exception as exc:  # a policy failure is the server's problem, not the client's request
             log.exception("policy %s failed", served.name)
             return error(500, f"policy {served.name} failed: {type(exc).__name__}: {exc}")
-        return Response(json_numpy.dumps(action), media_type="application/json")
+        return Response(encode_answer(action, act_request.encoded), media_type="application/json")
 
     @app.get("/health")
     def health():
@@ -227,5 +227,5 @@ def main(argv: list[str], prog: str) -> int:
         f"serving policy {served.name!r} on http://{cfg.host}:{cfg.port}/act (GET /health for info)",
         flush=True,
     )
-    uvicorn.run(app, host=cfg.host, port=cfg.port, log_level="info")
+    uvicorn.run(app, host=cfg.host, port=cfg.port, log_level="info", access_log=False)  # 20 req/s otherwise
     return 0

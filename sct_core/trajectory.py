@@ -5,7 +5,9 @@ Discretisation (the paper gives the continuous integrals only):
 - ∫κ ds is the sum of turning angles between consecutive segment directions (exact for a polyline
   and converging to the integral as sampling gets finer); ∫|τ| ds is the sum of angles between
   consecutive binormals. Points closer than `eps` to the previous kept point are merged first, so
-  a standing gripper (or jitter below eps) adds nothing.
+  a standing gripper (or jitter below eps) adds nothing. An inflection (the path changes turning
+  direction) flips the binormal and so adds about π to the torsion sum, as the definition (angles
+  between consecutive binormals) implies: a planar zig-zag scores high torsion.
 - Jerk uses third finite differences of positions and second differences of world-frame angular
   velocity from the shortest-path relative rotation between consecutive quaternions.
 """

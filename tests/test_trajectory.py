@@ -200,3 +200,10 @@ def test_scores_invariant_to_rigid_motion(window, g_rotvec, shift):
     b = ev.integrals(moved_pos, moved_q, 0.05)
     for name in ("total_curvature", "total_torsion", "total_rotation", "translational_jerk", "angular_jerk"):
         assert getattr(b, name) == pytest.approx(getattr(a, name), rel=1e-6, abs=1e-6), name
+
+
+def test_planar_inflections_flip_the_binormal():
+    # Left turn, then right turn, then left turn, all in the z = 0 plane: binormals +z, -z, +z.
+    zigzag = np.array([[0, 0, 0], [1, 0, 0], [2, 1, 0], [3, 1, 0], [4, 2, 0]], dtype=float)
+    assert total_torsion(zigzag) == pytest.approx(2 * np.pi)
+    assert total_curvature(zigzag) == pytest.approx(3 * np.pi / 4)  # three 45° turns

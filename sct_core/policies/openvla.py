@@ -116,7 +116,8 @@ class OpenVLAPolicy:
         self.dtype = _pick_dtype(self.config.dtype, self.device)
         self.model, self.tokenizer = _load(info, self.device, self.dtype)
         self._patches = None  # last vision-backbone output, set by a forward hook
-        self._feature_cache: tuple[tuple[int, int], np.ndarray] | None = None
+        # (observation, features) of the last act: holding the object itself makes `is` a safe key
+        self._feature_cache: tuple[Observation, np.ndarray] | None = None
         backbone = getattr(self.model, "vision_backbone", None)
         if backbone is not None:
             backbone.register_forward_hook(self._capture_patches)
@@ -129,26 +130,25 @@ class OpenVLAPolicy:
 
     def act(self, obs: Observation) -> np.ndarray:
         image = self._preprocess(obs)
+        self._patches = None
         raw = self.predict_raw(image, obs.instruction)
         if self._patches is not None:
-            self._feature_cache = (self._obs_key(obs), self._pool(self._patches))
+            self._feature_cache = (obs, self._pool(self._patches))
         return gripper_to_env(raw)
 
     def features(self, obs: Observation) -> np.ndarray:
         """Mean-pooled vision-backbone patch features (F,) of the preprocessed camera image."""
-        key = self._obs_key(obs)
-        if self._feature_cache is None or self._feature_cache[0] != key:
-            image = self._preprocess(obs)
-            self._feature_cache = (key, self._image_features(image))
+        if self._feature_cache is None or self._feature_cache[0] is not obs:
+            self._feature_cache = (obs, self._image_features(self._preprocess(obs)))
         return self._feature_cache[1]
 
     @property
     def feature_dim(self) -> int:
         """Size F of `features(obs)` (read by `sct_core.features.PolicyFeatures`)."""
         embed_dim = getattr(self._backbone, "embed_dim", None)
-        return (
-            int(embed_dim) if embed_dim else self._image_features(np.zeros((224, 224, 3), np.uint8)).shape[0]
-        )
+        if embed_dim:
+            return int(embed_dim)
+        return self._image_features(np.zeros((224, 224, 3), np.uint8)).shape[0]
 
     # --- the model call, shared with `vla-sct serve-policy` -----------------------------------
     def predict_raw(self, image: np.ndarray, instruction: str, unnorm_key: str | None = None) -> np.ndarray:
@@ -193,10 +193,6 @@ class OpenVLAPolicy:
     @staticmethod
     def _pool(patches) -> np.ndarray:
         return patches.float().mean(dim=1)[0].cpu().numpy().astype(np.float64)
-
-    @staticmethod
-    def _obs_key(obs: Observation) -> tuple[int, int]:
-        return (id(obs), obs.step)
 
 
 def _load(info, device, dtype):

@@ -21,6 +21,8 @@ if TYPE_CHECKING:
 
 REASON_EMPTY = "empty memory"
 REASON_FLOOR = "no weight above floor"
+# Fields an LWMEResult, a PerturbationOutcome and the step record's LWMEDiagnostics have in common.
+_SHARED = ("mean", "cov", "n_eff", "max_raw_weight", "supported", "reason")
 
 
 @dataclass(frozen=True)
@@ -161,14 +163,7 @@ class PerturbationOutcome:
     reason: str  # "" when supported
 
     def diagnostics(self) -> LWMEDiagnostics:
-        return LWMEDiagnostics(
-            supported=self.supported,
-            reason=self.reason,
-            mean=self.mean,
-            cov=self.cov,
-            n_eff=self.n_eff,
-            max_raw_weight=self.max_raw_weight,
-        )
+        return LWMEDiagnostics(**{name: getattr(self, name) for name in _SHARED})
 
 
 class GraspPerturber:
@@ -189,16 +184,8 @@ class GraspPerturber:
         if res.supported and res.mean.shape != a.shape:
             raise ValueError(f"actions must have shape (M, {len(a)}), got (M, {len(res.mean)})")
         final = perturb(a, res, c.alpha, c.beta, c.temperature, c.sigma, c.lam, self.low, self.high, rng)
-        return PerturbationOutcome(
-            final_action=final,
-            original=a.copy(),
-            mean=res.mean,
-            cov=res.cov,
-            n_eff=res.n_eff,
-            max_raw_weight=res.max_raw_weight,
-            supported=res.supported,
-            reason=res.reason,
-        )
+        shared = {name: getattr(res, name) for name in _SHARED}
+        return PerturbationOutcome(final_action=final, original=a.copy(), **shared)
 
     def propose_for_task(
         self, a_c, memory: ExperienceMemory, task: str, query, rng: np.random.Generator

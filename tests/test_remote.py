@@ -317,6 +317,7 @@ def test_serve_config_validation():
         main(["--policy", "gpt"], prog="vla-sct serve-policy")
 
 
+@pytest.mark.slow  # a fresh interpreter imports torch + transformers: 8-27 s on 2 shared cores
 @pytest.mark.timeout(120)
 def test_cli_serve_policy_subprocess(tiny):
     ckpt, local = tiny

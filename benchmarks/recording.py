@@ -5,19 +5,23 @@ to the env step time of the same run (targets: <= 2 ms/step, <= 0.5 MB per episo
 
 Each row runs one real episode on the embedded tabletop benchmark through the SCT runner, with
 the recorder as observer; the policy is a fixed smooth sweep (no early success, so every episode
-lasts exactly --steps steps). "log" is the time spent in the recorder's `on_step`, "end" the
-compaction when the episode ends; sizes are read back from the file.
+lasts exactly --steps steps). "log" is the wall time spent in the recorder's `on_step` ("log CPU"
+the CPU time of the calling thread, which other processes on a shared machine do not inflate),
+"start" is `on_episode_start` (scene geometry), "end" the compaction when the episode ends; "env"
+is the runner's env time per step (physics + rendering) in the same episode.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from rerun.chunk import RrdReader
 from rich.console import Console
 from rich.table import Table
 
@@ -52,6 +56,7 @@ class TimedRecorder:
     def __init__(self, recorder: EpisodeRecorder) -> None:
         self.recorder = recorder
         self.step_s: list[float] = []
+        self.step_cpu_s: list[float] = []  # CPU time of this thread: what contention does not inflate
         self.start_s = self.end_s = 0.0
         self.path: Path | None = None
 
@@ -61,9 +66,10 @@ class TimedRecorder:
         self.start_s = time.perf_counter() - t
 
     def on_step(self, record) -> None:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         self.recorder.on_step(record)
         self.step_s.append(time.perf_counter() - t)
+        self.step_cpu_s.append(time.thread_time() - c)
 
     def on_episode_end(self, result) -> None:
         self.path = self.recorder.path  # the file of this episode
@@ -97,7 +103,6 @@ def run_case(case: Case, suite: str, steps: int, directory: Path) -> dict:
         env.close()
     rec = read_recording(timed.path)
     size = timed.path.stat().st_size
-    image_bytes = sum(len(b) for frames in rec.images.values() for b in frames.values())
     log = np.array(timed.step_s)
     return {
         "case": case.label,
@@ -105,19 +110,32 @@ def run_case(case: Case, suite: str, steps: int, directory: Path) -> dict:
         "env_ms": 1e3 * env_s.mean(),
         "log_ms": 1e3 * log.mean(),
         "log_p95_ms": 1e3 * np.percentile(log, 95),
+        "log_cpu_ms": 1e3 * np.mean(timed.step_cpu_s),
         "start_ms": 1e3 * timed.start_s,
         "end_ms": 1e3 * timed.end_s,
         "size_mb": size / 1e6,
-        "images_mb": image_bytes / 1e6,
+        "rest_mb": size_without_cameras(timed.path, directory) / 1e6,
     }
 
 
+def size_without_cameras(path: Path, directory: Path) -> int:
+    """Bytes of the same file with the camera images dropped: what everything else costs."""
+    reader = RrdReader(path)
+    (entry,) = reader.recordings()
+    out = directory / "no_cameras.rrd"
+    reader.stream().drop(content="/camera/**").write_rrd(
+        out, application_id=entry.application_id, recording_id=entry.recording_id
+    )
+    return out.stat().st_size
+
+
+BOTH = ("agentview", "wrist")
 CASES = (
-    Case("default: 2 cameras 224², q85, flush every step", ("agentview", "wrist"), {}),
-    Case("flush every 10 steps", ("agentview", "wrist"), {"flush_every": 10}),
-    Case("1 camera 224², q85", ("agentview",), {}),
-    Case("1 camera 224², q50", ("agentview",), {"jpeg_quality": 50}),
-    Case("no scene geometry / transforms", ("agentview",), {"scene": False}),
+    Case("default: 2 cameras 224² q85, flush every 10 steps", BOTH, {}),
+    Case("2 cameras, flush every step", BOTH, {"flush_every": 1}),
+    Case("1 camera 224² q85", ("agentview",), {}),
+    Case("1 camera 128² q60", ("agentview",), {"max_image_side": 128, "jpeg_quality": 60}),
+    Case("1 camera 96² q60", ("agentview",), {"max_image_side": 96, "jpeg_quality": 60}),
 )
 
 
@@ -136,7 +154,7 @@ def main() -> None:
         "start ms",
         "end ms",
         "file MB",
-        "of which images",
+        "without camera images",
     ):
         table.add_column(col, justify="left" if col == "case" else "right")
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,13 +166,15 @@ def main() -> None:
                 f"{r['env_ms']:.1f}",
                 f"{r['log_ms']:.2f}",
                 f"{r['log_p95_ms']:.2f}",
+                f"{r['log_cpu_ms']:.2f}",
                 f"{r['start_ms']:.0f}",
                 f"{r['end_ms']:.0f}",
                 f"{r['size_mb']:.3f}",
-                f"{r['images_mb']:.3f}",
+                f"{r['rest_mb']:.3f}",
             )
-    Console().print(table)
+    Console(width=180).print(table)
     print("targets: log <= 2 ms/step, file <= 0.5 MB per 300-step episode")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times include waits)")
 
 
 if __name__ == "__main__":

@@ -27,10 +27,11 @@ from sct_core.envs.base import TaskSpec
 from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
 from sct_core.recording import entities as E
 from sct_core.recording.columns import ColumnBuffer
+from sct_core.recording.geometry import primitive_batch, quat_wxyz_to_xyzw
 from sct_core.recording.reader import complete_prefix
 from sct_core.recording.recorder import recording_filename
 from sct_core.recording.replay import viewer_command
-from sct_core.recording.scene import SceneLogger, quat_wxyz_to_xyzw
+from sct_core.recording.scene import POSE_TOLERANCE, SceneLogger
 from sct_core.recording.step_log import event_level, step_scalars
 from sct_core.records import (
     EpisodeMeta,
@@ -54,6 +55,7 @@ XML = """
     <geom name="floor" type="plane" size="1 1 0.1" material="checker"/>
     <body name="table" pos="0 0 0.2">
       <geom name="top" type="plane" size="0.3 0.3 0.01" rgba=".6 .4 .2 1"/>
+      <geom name="rail" type="capsule" fromto="-0.2 0.25 0.02 0.2 0.3 0.05" size="0.01" rgba=".2 .2 .2 1"/>
     </body>
     <body name="cube" pos="0.05 0 0.4"><freejoint/>
       <geom type="box" size="0.02 0.02 0.02" rgba="1 0 0 1"/></body>
@@ -310,21 +312,35 @@ def test_scene_geometry_once_and_moving_body_transforms(recorded, records, env):
     assert any("Mesh3D:vertex_positions" in rec.components[e] for e in geoms)
     table_top = f"{E.SCENE_ROOT}/visual_geometries/table/top"  # untextured plane: drawn by us
     assert "Mesh3D:vertex_positions" in rec.components[table_top]
+    assert "Boxes3D:half_sizes" in rec.components[f"{E.SCENE_ROOT}/visual_geometries/cube/boxes"]
+    assert "Capsules3D:lengths" in rec.components[f"{E.SCENE_ROOT}/visual_geometries/table/capsules"]
     m = env.model
     for name in ("cube", "eef"):
         b = m.body(name).id
         entity = f"{E.SCENE_ROOT}/bodies/{name}"
-        np.testing.assert_allclose(
-            rec.body_translations[entity], [r.body_xpos[b] for r in records], atol=1e-6
-        )
-        np.testing.assert_allclose(
-            rec.body_quaternions[entity], [r.body_xquat[b] for r in records], atol=1e-6
-        )
+        tol = POSE_TOLERANCE  # poses are held until they move by more than this
+        np.testing.assert_allclose(rec.body_translations[entity], [r.body_xpos[b] for r in records], atol=tol)
+        np.testing.assert_allclose(rec.body_quaternions[entity], [r.body_xquat[b] for r in records], atol=tol)
     rows = {}
     for chunk in RrdReader(path).stream():
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     assert rows[f"/{E.SCENE_ROOT}/bodies/table"] == 1  # a static body is posed once, not per step
     assert rows[f"/{E.SCENE_ROOT}/bodies/eef"] == 1 + len(records)  # a moving one at every step
+
+
+def test_capsule_batch_matches_mujoco_ends(env):
+    """A capsule given by `fromto` in MuJoCo must span the same two points in Rerun (whose
+    capsule starts at its translation and runs `length` along its local +Z)."""
+    from scipy.spatial.transform import Rotation
+
+    m = env.model
+    batch = primitive_batch(m, mujoco.mjtGeom.mjGEOM_CAPSULE, [m.geom("rail").id])
+    start = batch.translations.as_arrow_array().to_pylist()[0]
+    xyzw = batch.quaternions.as_arrow_array().to_pylist()[0]
+    length = batch.lengths.as_arrow_array().to_pylist()[0]
+    end = np.asarray(start) + Rotation.from_quat(xyzw).apply([0, 0, length])
+    ends = sorted([tuple(np.round(start, 5)), tuple(np.round(end, 5))])
+    assert ends == sorted([(-0.2, 0.25, 0.02), (0.2, 0.3, 0.05)])
 
 
 def test_only_bodies_that_moved_get_a_new_pose(env):
@@ -335,8 +351,11 @@ def test_only_bodies_that_moved_get_a_new_pose(env):
     assert len(buffer) == len(scene.moving_bodies) == 2  # cube and eef; world and table are welded
     scene.add_poses(buffer, 1, 0.1, xpos, xquat)
     assert len(buffer) == 2  # nothing moved
-    xpos[env.model.body("cube").id, 2] += 0.01
+    xpos[env.model.body("cube").id, 2] += 0.5 * POSE_TOLERANCE  # jitter below the tolerance
     scene.add_poses(buffer, 2, 0.2, xpos, xquat)
+    assert len(buffer) == 2
+    xpos[env.model.body("cube").id, 2] += 0.6 * POSE_TOLERANCE  # now 1.1x from the logged pose
+    scene.add_poses(buffer, 3, 0.3, xpos, xquat)
     assert len(buffer) == 3
 
 
@@ -411,11 +430,12 @@ def test_runner_episodes_on_the_tabletop_match_the_file(tmp_path):
             "perturbed_steps": result.perturbed_steps,
         }
         model = env.model
-        for b in np.flatnonzero(model.body_weldid != 0):
+        moving = SceneLogger(model, E.SCENE_ROOT).moving_bodies
+        assert len(moving) > 5  # arm links, fingers, objects
+        for b in moving:
             entity = f"{E.SCENE_ROOT}/bodies/{model.body(b).name}"
-            np.testing.assert_allclose(
-                rec.body_translations[entity], [r.body_xpos[b] for r in records], atol=1e-6
-            )
+            held = rec.body_translations[entity]
+            np.testing.assert_allclose(held, [r.body_xpos[b] for r in records], atol=POSE_TOLERANCE)
     first, second = files[0][1], files[1][1]
     assert first.result.outcome == "success"
     # the second episode used the memory: LWME, termination and its nearest success image show up

@@ -1,16 +1,12 @@
 """MuJoCo scene -> Rerun: geometry once, then only the transforms of bodies that move.
 
-Geometry comes from rerun-loader-mjcf's `MJCFLogger` (tested with mujoco 3.17 and rerun 0.41).
-Two gaps are filled here: planes without a texture (the loader skips them with a print) are
-drawn as flat quads, and textures are shrunk to `max_texture` pixels per side so a scene with
-4096² textures (LIBERO) does not put tens of megabytes into every episode file.
+Geometry: see `geometry.py` (primitives batched per body, meshes and textured planes through
+rerun-loader-mjcf, tested with mujoco 3.17 and rerun 0.41). Textures are shrunk to
+`max_texture` pixels per side so a scene with 4096² textures (LIBERO) does not put tens of
+megabytes into every episode file.
 """
 
 from __future__ import annotations
-
-import contextlib
-import io
-import warnings
 
 import cv2
 import mujoco
@@ -19,12 +15,9 @@ import rerun as rr
 from rerun_loader_mjcf import MJCFLogger
 
 from sct_core.recording.columns import TRANSFORM, ColumnBuffer
+from sct_core.recording.geometry import body_name, log_body_geometry, quat_wxyz_to_xyzw
 
-
-def quat_wxyz_to_xyzw(quat: np.ndarray) -> np.ndarray:
-    """MuJoCo stores quaternions as wxyz, Rerun takes xyzw (works on (..., 4) arrays)."""
-    q = np.asarray(quat)
-    return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
+POSE_TOLERANCE = 1e-5  # 10 µm: the contact jitter of resting objects stays out of the file
 
 
 class _ShrunkTextureLogger(MJCFLogger):
@@ -44,19 +37,13 @@ class _ShrunkTextureLogger(MJCFLogger):
         return cv2.resize(tex, size, interpolation=cv2.INTER_AREA).reshape(size[1], size[0], -1)
 
 
-def _body_name(model: mujoco.MjModel, body_id: int) -> str:
-    return model.body(body_id).name or f"body_{body_id}"  # the loader's naming
-
-
-def _geom_name(model: mujoco.MjModel, geom_id: int) -> str:
-    return model.geom(geom_id).name or f"geom_{geom_id}"
-
-
 class SceneLogger:
     """Logs one MuJoCo model's geometry (static) and the poses of its moving bodies (per step).
 
-    A body moves unless it is welded to the world (`body_weldid == 0`); only moving bodies get a
-    transform per step, the others keep the pose logged with the geometry.
+    A body moves unless it is welded to the world (`body_weldid == 0`); a moving body with geoms
+    gets a transform at each step where its pose moved by more than `POSE_TOLERANCE` (metres,
+    quaternion components) from the pose last logged; the others keep the pose logged with the
+    geometry.
     """
 
     def __init__(self, model: mujoco.MjModel, prefix: str, max_texture: int = 256) -> None:
@@ -66,24 +53,25 @@ class SceneLogger:
             raise ValueError(f"max_texture must be >= 1 pixel, got {max_texture}")
         self.model = model
         self._logger = _ShrunkTextureLogger(model, prefix, max_texture)
-        self.moving_bodies = np.flatnonzero(model.body_weldid != 0)
+        # bodies that move and carry geometry (each geom is placed by its own body's pose)
+        self.moving_bodies = np.flatnonzero((model.body_weldid != 0) & (model.body_geomnum > 0))
         self._last: np.ndarray | None = None  # (moving bodies, 7) poses last buffered
-        self.body_paths = [self._logger.paths.body_path(_body_name(model, b)) for b in range(model.nbody)]
+        self.body_paths = [self._logger.paths.body_path(body_name(model, b)) for b in range(model.nbody)]
 
-    def log_geometry(self, rec: rr.RecordingStream) -> None:
-        """Log every visual geom once and the model's initial body poses."""
-        try:
-            with contextlib.redirect_stdout(io.StringIO()):  # the loader prints when it skips a plane
-                self._logger.log_model(recording=rec)
-        except NotImplementedError as err:  # a geom type the loader cannot draw (hfield, sdf)
-            warnings.warn(f"scene geometry in the recording is incomplete: {err}", stacklevel=2)
-        self._log_untextured_planes(rec)
+    def log_geometry(self, rec: rr.RecordingStream) -> list[str]:
+        """Log every drawn geom once and the model's initial body poses (at the time set on
+        `rec`); returns the geometry entity paths."""
+        written = [e for b in range(self.model.nbody) for e in log_body_geometry(rec, self._logger, b)]
+        data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, data)
+        self._logger.log_data(data, recording=rec)
+        return written
 
     def add_poses(
         self, buffer: ColumnBuffer, step: int, sim_time: float, xpos: np.ndarray, xquat: np.ndarray
     ) -> None:
         """Buffer the world poses (xpos (nbody, 3), xquat (nbody, 4) wxyz) of the moving bodies
-        whose pose changed since they were last logged (the viewer holds the last pose)."""
+        whose pose changed since it was last logged (the viewer holds the last pose)."""
         nbody = self.model.nbody
         if np.shape(xpos) != (nbody, 3) or np.shape(xquat) != (nbody, 4):
             raise ValueError(
@@ -91,40 +79,12 @@ class SceneLogger:
                 f"got {np.shape(xpos)} and {np.shape(xquat)}"
             )
         pose = np.concatenate([xpos, quat_wxyz_to_xyzw(xquat)], axis=1)[self.moving_bodies]
-        changed = np.ones(len(pose), bool) if self._last is None else np.any(pose != self._last, axis=1)
+        if self._last is None:
+            changed = np.ones(len(pose), bool)
+            self._last = pose.copy()
+        else:
+            changed = np.any(np.abs(pose - self._last) > POSE_TOLERANCE, axis=1)
+            self._last[changed] = pose[changed]  # compare with what the viewer shows
         for k in np.flatnonzero(changed):
             entity = self.body_paths[self.moving_bodies[k]]
             buffer.add(entity, TRANSFORM, step, sim_time, (pose[k, :3], pose[k, 3:]))
-        self._last = pose
-
-    def _log_untextured_planes(self, rec: rr.RecordingStream) -> None:
-        model, paths = self.model, self._logger.paths
-        extent = max(float(model.stat.extent), 1.0)
-        for g in range(model.ngeom):
-            if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE:
-                continue
-            mat = model.geom_matid[g]
-            if mat >= 0 and model.mat_texid[mat, mujoco.mjtTextureRole.mjTEXROLE_RGB] >= 0:
-                continue  # textured planes are drawn by the loader
-            body = _body_name(model, model.geom_bodyid[g])
-            hx, hy = (s if s > 0 else extent for s in model.geom_size[g, :2])  # 0 means infinite
-            rgba = model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g]
-            path = f"{paths.visual_root}/{body}/{_geom_name(model, g)}"
-            rec.log(path, rr.CoordinateFrame(paths.body_frame(body)), static=True)
-            rec.log(
-                path,
-                rr.InstancePoses3D(
-                    translations=[model.geom_pos[g]], quaternions=[quat_wxyz_to_xyzw(model.geom_quat[g])]
-                ),
-                static=True,
-            )
-            rec.log(
-                path,
-                rr.Mesh3D(
-                    vertex_positions=[[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]],
-                    triangle_indices=[[0, 1, 2], [0, 2, 3]],
-                    vertex_normals=[[0, 0, 1]] * 4,
-                    vertex_colors=np.tile((np.asarray(rgba) * 255).astype(np.uint8), (4, 1)),
-                ),
-                static=True,
-            )

@@ -26,9 +26,11 @@ def encode_jpeg(image: np.ndarray, quality: int, max_side: int | None = None) ->
             img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA
         )
     bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img  # OpenCV encodes BGR
-    ok, buf = cv2.imencode(
-        ".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality), cv2.IMWRITE_JPEG_OPTIMIZE, 1]
-    )
+    # Restart markers every 2 MCUs byte-align the stream, so the unchanged parts of consecutive
+    # frames become identical bytes that the file's LZ4 compression removes (about half the
+    # size for a fixed camera); optimised Huffman tables would defeat that.
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality), cv2.IMWRITE_JPEG_RST_INTERVAL, 2]
+    ok, buf = cv2.imencode(".jpg", bgr, params)
     if not ok:
         raise RuntimeError(f"JPEG encoding failed for an image of shape {img.shape}")
     return buf.tobytes()

@@ -29,8 +29,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec
-from sct_core.envs.tabletop.rotations import mat_to_rotvec
 from sct_core.policies.scripted_plans import CLOSE, OPEN, Move, held, plan
+from sct_core.rotations import quat_conjugate, quat_log, quat_multiply, quat_normalize
 
 POST_SUCCESS = ("hold", "regrasp", "drift")
 
@@ -122,15 +122,15 @@ class ScriptedPolicy:
         self._retries = 0
         self._lift_ref = 0.0
         self._steps = 0
-        self._home_rot: np.ndarray | None = None
+        self._home_quat: np.ndarray | None = None
         self._drift = np.zeros(3)
         self.finished = False  # the plan believes the task is done
 
     def act(self, obs: Observation) -> np.ndarray:
         if self._task is None:
             raise RuntimeError("call reset(task, seed) before act()")
-        if self._home_rot is None:
-            self._home_rot = _quat_mat(obs.eef_quat)
+        if self._home_quat is None:
+            self._home_quat = quat_normalize(obs.eef_quat)  # the plan keeps the starting orientation
         move = self._current_move(obs)
         if move is None:
             action = self._post_success(obs)
@@ -197,7 +197,7 @@ class ScriptedPolicy:
         return np.concatenate([lin, self._hold_orientation(obs), [move.grip]])
 
     def _hold_orientation(self, obs: Observation) -> np.ndarray:
-        rot = mat_to_rotvec(self._home_rot @ _quat_mat(obs.eef_quat).T)
+        rot = quat_log(quat_multiply(self._home_quat, quat_conjugate(quat_normalize(obs.eef_quat))))
         return np.clip(min(self.config.gain, 1.0) * rot / self.spec.rot_scale, -1.0, 1.0)
 
     def _post_success(self, obs: Observation) -> np.ndarray:
@@ -217,17 +217,6 @@ class ScriptedPolicy:
     def _unit3(self) -> np.ndarray:
         v = self._rng.normal(0.0, 1.0, 3)
         return v / np.linalg.norm(v)
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 __all__ = ["CLOSE", "OPEN", "POST_SUCCESS", "ScriptedPolicy", "ScriptedPolicyConfig"]

@@ -16,7 +16,6 @@ import numpy as np
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
 from sct_core.envs.tabletop import predicates as P
 from sct_core.envs.tabletop.robot import FINGER_OPEN, HOME_QPOS, ArmController
-from sct_core.envs.tabletop.rotations import yaw_quat
 from sct_core.envs.tabletop.scene import (
     CAMERAS,
     TABLE_Z,
@@ -26,6 +25,7 @@ from sct_core.envs.tabletop.scene import (
     configure_scene,
 )
 from sct_core.envs.tabletop.suites import SUITE_NAMES, get_suite
+from sct_core.rotations import axis_angle_to_quat, matrix_to_quat
 
 CONTROL_DT = 0.05  # 20 Hz
 SUBSTEPS = round(CONTROL_DT / TIMESTEP)
@@ -235,7 +235,11 @@ class TabletopEnv:
             base = tops[p.on] if p.on else TABLE_Z
             z = base + o.half_height + (0.001 if o.movable else 0.0)
             tops[p.name] = z + o.half_height
-            self.place(p.name, np.array([p.x + noise[0], p.y + noise[1], z]), yaw_quat(yaw))
+            self.place(
+                p.name,
+                np.array([p.x + noise[0], p.y + noise[1], z]),
+                axis_angle_to_quat(np.array([0.0, 0.0, yaw])),
+            )
         for adr, _ in self._drawers.values():
             self._data.qpos[adr] = task.drawer
 
@@ -254,12 +258,10 @@ class TabletopEnv:
 
     def _observe(self) -> Observation:
         pos, mat = self._arm.eef_pose(self._data)
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, mat.reshape(9))
         return Observation(
             images={c: self.render(c) for c in self.camera_names},
             eef_pos=pos,
-            eef_quat=quat,
+            eef_quat=matrix_to_quat(mat),
             gripper=self._arm.gripper_opening(self._data),
             instruction=self._task.instruction if self._task else "",
             step=self._step,

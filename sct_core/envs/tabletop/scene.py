@@ -51,6 +51,8 @@ def scene_xml(objects: tuple[ObjectSpec, ...]) -> str:
     <global offwidth="640" offheight="640"/>
   </visual>
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.62 0.66 0.72" rgb2="0.16 0.16 0.18"
+      width="128" height="128"/>
     <texture name="floor" type="2d" builtin="checker" rgb1="0.32 0.3 0.28" rgb2="0.26 0.24 0.22"
       width="256" height="256"/>
     <material name="floor" texture="floor" texrepeat="8 8" reflectance="0.05"/>

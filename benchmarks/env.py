@@ -1,0 +1,100 @@
+"""Speed of the embedded tabletop env: steps/s by camera set, reset time, and scene pictures.
+
+    .venv/bin/python benchmarks/env.py                     # table on stdout
+    .venv/bin/python benchmarks/env.py --save-scenes docs/scenes   # also one agentview PNG per suite
+
+Steps use the clean scripted expert on task 0 (a realistic mix of free motion and contact). All
+configurations run side by side in one process, so the ratios are comparable.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import tyro  # noqa: E402
+
+from sct_core.envs.tabletop import SUITE_NAMES, TabletopEnv  # noqa: E402
+from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Args:
+    suite: str = "spatial"
+    steps: int = 300
+    resets: int = 20
+    save_scenes: str = ""  # folder for <suite>.png agentview frames ("" = don't save)
+
+    def __post_init__(self) -> None:
+        if self.suite not in SUITE_NAMES:
+            raise ValueError(f"--suite must be one of {SUITE_NAMES}, got {self.suite!r}")
+        if self.steps < 10 or self.resets < 1:
+            raise ValueError(f"--steps must be >= 10 and --resets >= 1, got {self.steps}, {self.resets}")
+
+
+def steps_per_second(env: TabletopEnv, steps: int) -> float:
+    policy = ScriptedPolicy(env.action_spec, ScriptedPolicyConfig.expert())
+    task = env.tasks()[0]
+    done, elapsed, k = 0, 0.0, 0
+    while done < steps:
+        obs = env.reset(0, k)
+        policy.reset(task, k)
+        t0 = time.perf_counter()
+        for _ in range(min(task.max_steps, steps - done)):
+            obs = env.step(policy.act(obs))
+            done += 1
+            if env.goal_holds():
+                break
+        elapsed += time.perf_counter() - t0
+        k += 1
+    return done / elapsed
+
+
+def save_atomic_png(path: Path, rgb: np.ndarray) -> None:
+    tmp = path.with_suffix(".tmp.png")
+    if not cv2.imwrite(str(tmp), rgb[:, :, ::-1]):
+        raise OSError(f"could not write {tmp}")
+    os.replace(tmp, path)
+
+
+def main(args: Args) -> None:
+    rows = []
+    for label, cams, quality in [
+        ("no camera", (), "fast"),
+        ("agentview 224²", ("agentview",), "fast"),
+        ("agentview + wrist 224²", ("agentview", "wrist"), "fast"),
+        ("agentview 224², full quality", ("agentview",), "full"),
+    ]:
+        t0 = time.perf_counter()
+        env = TabletopEnv(args.suite, cameras=cams, render_quality=quality)
+        create = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for k in range(args.resets):
+            env.reset(k % len(env.tasks()), k)
+        reset = (time.perf_counter() - t0) / args.resets
+        sps = steps_per_second(env, args.steps)
+        env.close()
+        rows.append((label, sps, reset, create))
+    print(f"\nembedded tabletop, suite={args.suite}, {args.steps} expert steps per row\n")
+    print("| cameras | steps/s | reset (ms) | env creation (s) |")
+    print("|---|---|---|---|")
+    for label, sps, reset, create in rows:
+        print(f"| {label} | {sps:.0f} | {1000 * reset:.1f} | {create:.2f} |")
+    if args.save_scenes:
+        out = Path(args.save_scenes)
+        out.mkdir(parents=True, exist_ok=True)
+        for suite in SUITE_NAMES:
+            env = TabletopEnv(suite, image_size=256, cameras=("agentview",), render_quality="full")
+            save_atomic_png(out / f"{suite}.png", env.reset(0, 0).images["agentview"])
+            env.close()
+        print(f"\nsaved {', '.join(f'{s}.png' for s in SUITE_NAMES)} to {out}")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/env.py                     # table on stdout
     .venv/bin/python benchmarks/env.py --save-scenes docs/scenes   # also one agentview PNG per suite
+    .venv/bin/python benchmarks/env.py --grasp-sweep      # how far off-centre a grasp may be
 
 Steps use the clean scripted expert on task 0 (a realistic mix of free motion and contact). All
 configurations run side by side in one process, so the ratios are comparable.
@@ -21,6 +22,7 @@ import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
 from sct_core.envs.tabletop import SUITE_NAMES, TabletopEnv  # noqa: E402
+from sct_core.envs.tabletop.probes import grasp_lift  # noqa: E402
 from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig  # noqa: E402
 
 
@@ -30,6 +32,7 @@ class Args:
     steps: int = 300
     resets: int = 20
     save_scenes: str = ""  # folder for <suite>.png agentview frames ("" = don't save)
+    grasp_sweep: bool = False  # also grasp the spatial bowl at xy offsets and report lift/slip
 
     def __post_init__(self) -> None:
         if self.suite not in SUITE_NAMES:
@@ -54,6 +57,21 @@ def steps_per_second(env: TabletopEnv, steps: int) -> float:
         elapsed += time.perf_counter() - t0
         k += 1
     return done / elapsed
+
+
+def grasp_sweep() -> None:
+    env = TabletopEnv("spatial", cameras=())
+    offsets = [0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.035, 0.04]
+    print("\nbowl (6 cm wide) grasped off-centre: lifted = rose > 10 cm of the 20 cm lift")
+    print("x: along the finger pads, y: along the closing direction\n")
+    print("| offset (cm) | +x | -x | +y | -y |")
+    print("|---|---|---|---|---|")
+    for d in offsets:
+        cells = []
+        for v in ([d, 0], [-d, 0], [0, d], [0, -d]):
+            cells.append("lifted" if grasp_lift(env, np.array(v)) > 0.1 else "slips/misses")
+        print(f"| {100 * d:.1f} | " + " | ".join(cells) + " |")
+    env.close()
 
 
 def save_atomic_png(path: Path, rgb: np.ndarray) -> None:
@@ -86,6 +104,8 @@ def main(args: Args) -> None:
     print("|---|---|---|---|")
     for label, sps, reset, create in rows:
         print(f"| {label} | {sps:.0f} | {1000 * reset:.1f} | {create:.2f} |")
+    if args.grasp_sweep:
+        grasp_sweep()
     if args.save_scenes:
         out = Path(args.save_scenes)
         out.mkdir(parents=True, exist_ok=True)

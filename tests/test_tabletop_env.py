@@ -6,6 +6,7 @@ import pytest
 
 from sct_core.envs.base import Env, make_env
 from sct_core.envs.tabletop import SUITE_NAMES, TabletopEnv
+from sct_core.envs.tabletop.probes import grasp_lift
 from sct_core.envs.tabletop.scene import TABLE_Z
 
 
@@ -180,27 +181,6 @@ def test_eef_moves_by_the_commanded_delta(env):
     assert np.abs(d[1:]).max() < 0.02  # one linearised IK step per action: a few % cross-talk
 
 
-def _grip_and_lift(env, offset_y: float, offset_x: float = 0.0) -> float:
-    """Descend on the target bowl with an xy offset, close, lift: how far did the bowl rise?"""
-    obs = env.reset(0, 0)
-    bowl = obs.privileged["bowl_1_pos"]
-    goal = np.array([bowl[0] + offset_x, bowl[1] + offset_y, TABLE_Z + 0.024])
-
-    def servo(target, grip, steps):
-        nonlocal obs
-        for _ in range(steps):
-            a = np.zeros(7)
-            a[:3] = np.clip((target - obs.eef_pos) / env.action_spec.pos_scale, -1, 1)
-            a[6] = grip
-            obs = env.step(a)
-
-    servo(goal + [0, 0, 0.1], -1, 30)
-    servo(goal, -1, 25)
-    servo(goal, 1, 10)
-    servo(goal + [0, 0, 0.2], 1, 25)
-    return float(obs.privileged["bowl_1_pos"][2] - bowl[2])
-
-
 @pytest.mark.parametrize(
     "offset_x, offset_y, lifted",
     [(0.0, 0.0, True), (0.01, 0.0, True), (0.0, 0.015, True), (0.03, 0.0, False), (0.0, 0.035, False)],
@@ -208,7 +188,7 @@ def _grip_and_lift(env, offset_y: float, offset_x: float = 0.0) -> float:
 def test_grasp_succeeds_centred_and_fails_off_centre(offset_x, offset_y, lifted):
     """Real contact physics: a centred grasp lifts the bowl, a few cm off-centre it slips or misses."""
     e = TabletopEnv("spatial", cameras=())
-    rise = _grip_and_lift(e, offset_y, offset_x)
+    rise = grasp_lift(e, np.array([offset_x, offset_y]))
     assert (rise > 0.1) is lifted, f"bowl rose {rise:.3f} m"
     e.close()
 

@@ -28,7 +28,8 @@ from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, rea
 from sct_core.recording import entities as E
 from sct_core.recording.columns import ColumnBuffer
 from sct_core.recording.geometry import primitive_batch, quat_wxyz_to_xyzw
-from sct_core.recording.reader import complete_prefix
+from sct_core.recording.meshes import decimate, face_caps
+from sct_core.recording.reader import blueprint_views, complete_prefix
 from sct_core.recording.recorder import recording_filename
 from sct_core.recording.replay import viewer_command
 from sct_core.recording.scene import POSE_TOLERANCE, SceneLogger
@@ -188,11 +189,12 @@ def records(env) -> list[StepRecord]:
 
 def record_episode(env, records, directory, outcome="failure", end=True, **cfg) -> EpisodeRecorder:
     recorder = EpisodeRecorder(RecorderConfig(directory=directory, **cfg))
-    recorder.on_episode_start(make_meta(records[0].episode_id), env)
+    episode_id = records[0].episode_id if records else "ep-unit"
+    recorder.on_episode_start(make_meta(episode_id), env)
     for r in records:
         recorder.on_step(r)
     if end:
-        recorder.on_episode_end(make_result(len(records), outcome, records[0].episode_id))
+        recorder.on_episode_end(make_result(len(records), outcome, episode_id))
     return recorder
 
 
@@ -213,6 +215,10 @@ def test_identity_and_default_layout(recorded):
     assert rec.recording_id == "ep-unit" and rec.application_id == E.APP_ID
     reader = RrdReader(path)
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1  # the default layout
+    views = set(blueprint_views(path))
+    assert {("2D", E.camera_entity("front")), ("2D", E.NEAREST_SUCCESS), ("3D", E.WORLD)} <= views
+    assert {("TimeSeries", entity) for entity in E.SERIES} <= views  # scores, gate, LWME, actions
+    assert ("TextLog", E.EVENTS) in views
 
 
 def test_perturbation_visible_in_the_actions(recorded, records):
@@ -422,6 +428,8 @@ def test_runner_episodes_on_the_tabletop_match_the_file(tmp_path):
         records, result = episode.records, episode.result
         assert_matches(rec, records, env.camera_names, max_jpeg_error=8.0)
         assert rec.recording_id == result.episode_id
+        geometry = [e for e in rec.components if e.startswith(f"{E.SCENE_ROOT}/visual_geometries/")]
+        assert len(geometry) > 10  # in each file, also the second (its scene logger is reused)
         assert rec.meta["task"]["instruction"] == episode.task.instruction and rec.meta["config"]
         assert {k: rec.outcome[k] for k in ("outcome", "steps", "self_stopped", "perturbed_steps")} == {
             "outcome": result.outcome,
@@ -586,6 +594,60 @@ def test_bad_body_poses_rejected(env, records, tmp_path):
     with pytest.raises(ValueError, match="body poses"):
         recorder.on_step(bad)
     recorder.close()
+
+
+# -- mesh budget ---------------------------------------------------------------------------------
+@given(st.lists(st.integers(1, 50_000), min_size=1, max_size=30), st.integers(1, 100_000))
+def test_face_caps_fit_the_budget_and_spare_small_meshes(counts, budget):
+    caps = face_caps(counts, budget)
+    counts = np.asarray(counts)
+    assert np.all(caps <= counts) and np.all(caps >= 1)
+    if counts.sum() <= budget:
+        np.testing.assert_array_equal(caps, counts)
+    else:
+        assert caps.sum() <= max(budget, len(counts))  # every mesh keeps at least one face
+        cut = caps < counts
+        assert np.all(caps[cut] == caps[cut].max())  # one common cap for the meshes that were cut
+        assert np.all(counts[~cut] <= caps[cut].max())  # the others were under it
+
+
+def test_decimate_keeps_the_shape():
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)  # 5120 faces
+    corners = sphere.vertices[sphere.faces].reshape(-1, 3)
+    uv = np.random.default_rng(0).random((len(corners), 2))
+    vertices, faces, normals, texcoords = decimate(corners, uv, 500)
+    assert 100 < len(faces) <= 500
+    assert vertices.shape == (3 * len(faces), 3) and texcoords.shape == (len(vertices), 2)
+    radius = np.linalg.norm(vertices, axis=1)
+    assert np.abs(radius - 0.1).max() < 0.01  # cluster centroids stay near the surface
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+    centre = vertices.reshape(-1, 3, 3).mean(axis=1)
+    assert (np.einsum("ij,ij->i", normals[::3], centre) > 0).mean() > 0.95  # still facing outwards
+    same = decimate(corners, None, 10_000)  # fits already: nothing merged
+    assert len(same[1]) == len(sphere.faces) and same[3] is None
+
+
+def test_scene_mesh_budget_in_the_file(tmp_path):
+    import trimesh
+
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)  # 1280 faces
+    vertex, face = (" ".join(str(v) for v in a.ravel()) for a in (ball.vertices, ball.faces))
+    rock = f'<mesh name="rock" vertex="{vertex}" face="{face}"/>'
+    body = '<body name="rock" pos="0 0.1 0.3"><geom name="rock" type="mesh" mesh="rock"/></body>'
+    env = InlineEnv.__new__(InlineEnv)  # no renderer needed: no steps are recorded
+    xml = XML.replace("<asset>", "<asset>" + rock).replace("</worldbody>", body + "</worldbody>")
+    env.model = mujoco.MjModel.from_xml_string(xml)
+    assert env.model.mesh_facenum[0] == 1280
+    recorder = record_episode(env, [], tmp_path, end=False, max_mesh_faces=100)
+    recorder.close()
+    logged = None
+    for chunk in RrdReader(recorder.path).stream():
+        rb = chunk.to_record_batch()
+        if chunk.entity_path.endswith("/rock/rock") and "Mesh3D:triangle_indices" in rb.schema.names:
+            logged = len(rb.column("Mesh3D:triangle_indices")[0].values)
+    assert logged is not None and 10 < logged <= 100
 
 
 # -- small pure pieces ---------------------------------------------------------------------------

@@ -183,6 +183,22 @@ def _hold(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def blueprint_views(path: str | Path) -> list[tuple[str, str]]:
+    """(view class, origin entity) of every view in the file's default blueprint."""
+    reader = RrdReader(Path(path))
+    stores = reader.blueprints()
+    if not stores:
+        return []
+    views = []
+    for chunk in reader.stream(store=stores[0]):
+        rb = chunk.to_record_batch()
+        if "ViewBlueprint:class_identifier" in rb.schema.names:
+            kind = rb.column("ViewBlueprint:class_identifier")[0].as_py()[0]
+            origin = rb.column("ViewBlueprint:space_origin")[0].as_py()[0]
+            views.append((kind, origin))
+    return views
+
+
 def read_recording(path: str | Path) -> Recording:
     """Parse one episode file written by `EpisodeRecorder`."""
     path = Path(path)

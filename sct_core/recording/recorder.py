@@ -53,6 +53,8 @@ class RecorderConfig:
         steps since the last flush (1: none), smaller values cost more time per step.
     scene: log the MuJoCo geometry and per-step body transforms.
     max_texture: textures are shrunk to at most this many pixels per side in the recording.
+    max_mesh_faces: meshes are decimated to at most this many faces in all (a LIBERO scene has
+        ~300k; each face costs ~100 bytes in the file).
     """
 
     directory: Path = Path("recordings")
@@ -63,6 +65,7 @@ class RecorderConfig:
     flush_every: int = 10
     scene: bool = True
     max_texture: int = 256
+    max_mesh_faces: int = 30_000
 
     def __post_init__(self) -> None:
         if self.mode not in RECORD_MODES:
@@ -73,6 +76,8 @@ class RecorderConfig:
             raise ValueError(f"flush_every must be >= 1 step, got {self.flush_every}")
         if int(self.max_texture) < 1:
             raise ValueError(f"max_texture must be >= 1 pixel, got {self.max_texture}")
+        if int(self.max_mesh_faces) < 1:
+            raise ValueError(f"max_mesh_faces must be >= 1, got {self.max_mesh_faces}")
         if self.max_image_side is not None and int(self.max_image_side) < 8:
             raise ValueError(f"max_image_side must be >= 8 pixels or None, got {self.max_image_side}")
         object.__setattr__(self, "directory", Path(self.directory))
@@ -146,7 +151,8 @@ class EpisodeRecorder:
         self.path: Path | None = None
         self._rec: rr.RecordingStream | None = None
         self._steps: StepLogger | None = None
-        self._scene: SceneLogger | None = None
+        self._scene: SceneLogger | None = None  # the current episode's
+        self._scene_cache: SceneLogger | None = None
         self._buffer = ColumnBuffer()
         self._meta: dict = {}
         self._since_flush = 0
@@ -188,7 +194,13 @@ class EpisodeRecorder:
         self._steps = StepLogger(self._buffer, self.config.jpeg_quality, cameras, self.config.max_image_side)
         self._scene = None
         if self.config.scene:
-            self._scene = SceneLogger(env.model, E.SCENE_ROOT, self.config.max_texture)
+            if self._scene_cache is None or self._scene_cache.model is not env.model:
+                # kept across episodes on the same model: mesh decimation is done once
+                self._scene_cache = SceneLogger(
+                    env.model, E.SCENE_ROOT, self.config.max_texture, self.config.max_mesh_faces
+                )
+            self._scene = self._scene_cache
+            self._scene.reset_poses()
             self._scene.log_geometry(rec)
         rec.flush()
         self._rec = rec

@@ -1,9 +1,10 @@
 """MuJoCo scene -> Rerun: geometry once, then only the transforms of bodies that move.
 
 Geometry: see `geometry.py` (primitives batched per body, meshes and textured planes through
-rerun-loader-mjcf, tested with mujoco 3.17 and rerun 0.41). Textures are shrunk to
-`max_texture` pixels per side so a scene with 4096² textures (LIBERO) does not put tens of
-megabytes into every episode file.
+rerun-loader-mjcf, tested with mujoco 3.17 and rerun 0.41). So that a LIBERO scene (4096²
+textures, ~300k mesh faces) does not put ~16 MB into every episode file, textures are shrunk to
+`max_texture` pixels per side and meshes decimated to `max_mesh_faces` faces in all
+(`meshes.py`).
 """
 
 from __future__ import annotations
@@ -15,17 +16,23 @@ import rerun as rr
 from rerun_loader_mjcf import MJCFLogger
 
 from sct_core.recording.columns import TRANSFORM, ColumnBuffer
-from sct_core.recording.geometry import body_name, log_body_geometry, quat_wxyz_to_xyzw
+from sct_core.recording.geometry import body_name, log_body_geometry, quat_wxyz_to_xyzw, visual_geoms
+from sct_core.recording.meshes import decimate, face_caps
 
 POSE_TOLERANCE = 1e-5  # 10 µm: the contact jitter of resting objects stays out of the file
 
 
-class _ShrunkTextureLogger(MJCFLogger):
-    """`MJCFLogger` whose textures are downsampled to at most `max_texture` pixels per side."""
+class _BudgetLogger(MJCFLogger):
+    """`MJCFLogger` whose textures are downsampled to at most `max_texture` pixels per side and
+    whose meshes are decimated to the per-mesh face caps in `mesh_caps` (mesh id -> faces)."""
 
-    def __init__(self, model: mujoco.MjModel, prefix: str, max_texture: int) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, prefix: str, max_texture: int, mesh_caps: dict[int, int]
+    ) -> None:
         super().__init__(model, entity_path_prefix=prefix)
         self.max_texture = max_texture
+        self.mesh_caps = mesh_caps
+        self._meshes: dict[int, tuple] = {}  # mesh id -> what the loader logs, computed once
 
     def _get_texture(self, tex_id: int) -> np.ndarray:  # overrides the loader's texture read
         tex = super()._get_texture(tex_id)
@@ -35,6 +42,30 @@ class _ShrunkTextureLogger(MJCFLogger):
             return tex
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
         return cv2.resize(tex, size, interpolation=cv2.INTER_AREA).reshape(size[1], size[0], -1)
+
+    def _get_mesh_data(self, mesh_id: int):  # overrides the loader's mesh read
+        if mesh_id not in self._meshes:
+            vertices, faces, normals, texcoords = super()._get_mesh_data(mesh_id)
+            cap = self.mesh_caps.get(mesh_id, len(faces))
+            fits = len(faces) <= cap
+            self._meshes[mesh_id] = (
+                (vertices, faces, normals, texcoords) if fits else decimate(vertices, texcoords, cap)
+            )
+        return self._meshes[mesh_id]
+
+
+def mesh_face_caps(model: mujoco.MjModel, budget: int) -> dict[int, int]:
+    """Face caps for the meshes the scene draws, fitting `budget` faces in all."""
+    meshes = sorted(
+        {
+            int(model.geom_dataid[g])
+            for b in range(model.nbody)
+            for g in visual_geoms(model, b)
+            if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+        }
+    )
+    caps = face_caps([int(model.mesh_facenum[m]) for m in meshes], budget) if meshes else []
+    return dict(zip(meshes, (int(c) for c in caps), strict=True))
 
 
 class SceneLogger:
@@ -46,13 +77,18 @@ class SceneLogger:
     geometry.
     """
 
-    def __init__(self, model: mujoco.MjModel, prefix: str, max_texture: int = 256) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, prefix: str, max_texture: int = 256, max_mesh_faces: int = 30_000
+    ) -> None:
         if not isinstance(model, mujoco.MjModel):
             raise TypeError(f"model must be a mujoco.MjModel, got {type(model).__name__}")
         if max_texture < 1:
             raise ValueError(f"max_texture must be >= 1 pixel, got {max_texture}")
+        if max_mesh_faces < 1:
+            raise ValueError(f"max_mesh_faces must be >= 1, got {max_mesh_faces}")
         self.model = model
-        self._logger = _ShrunkTextureLogger(model, prefix, max_texture)
+        self.mesh_caps = mesh_face_caps(model, max_mesh_faces)
+        self._logger = _BudgetLogger(model, prefix, max_texture, self.mesh_caps)
         # bodies that move and carry geometry (each geom is placed by its own body's pose)
         self.moving_bodies = np.flatnonzero((model.body_weldid != 0) & (model.body_geomnum > 0))
         self._last: np.ndarray | None = None  # (moving bodies, 7) poses last buffered
@@ -66,6 +102,10 @@ class SceneLogger:
         mujoco.mj_forward(self.model, data)
         self._logger.log_data(data, recording=rec)
         return written
+
+    def reset_poses(self) -> None:
+        """Forget the poses logged so far (a new episode logs every moving body again)."""
+        self._last = None
 
     def add_poses(
         self, buffer: ColumnBuffer, step: int, sim_time: float, xpos: np.ndarray, xquat: np.ndarray

@@ -13,7 +13,13 @@ from sct_core.envs.base import Env, Observation, Subgoal, TaskSpec, make_env
 from sct_core.envs.libero_render import openvla_resize
 from sct_core.envs.libero_tasks import canonical_suite, import_libero, parse_goal
 from sct_core.policies.scripted import ScriptedPolicyConfig
-from sct_core.policies.scripted_libero import RIM_INSET, LiberoScriptedPolicy, rim_shifts, shift_privileged
+from sct_core.policies.scripted_libero import (
+    RIM_INSET,
+    LiberoScriptedPolicy,
+    rim_shifts,
+    shift_privileged,
+    start_surface,
+)
 
 pytestmark = pytest.mark.libero
 pytest.importorskip("libero.libero", reason="needs the [libero] extra")
@@ -249,6 +255,20 @@ def test_rim_grasp_shifts_wide_objects_and_their_target_alike():
     far = rim_shifts(task, _obs(privileged, eef_pos=(0.1, 0.5, 1.0)))
     np.testing.assert_allclose(far["bowl"], -shifts["bowl"])
     assert shift_privileged(obs, {}) is obs
+    # a ramekin right where the near rim's outer finger would go: grasp the far rim instead
+    blocked = dict(privileged, ramekin_pos=[0.1, 0.11, 0.92], ramekin_half_size=[0.04, 0.04, 0.02])
+    np.testing.assert_allclose(rim_shifts(task, _obs(blocked))["bowl"], -shifts["bowl"])
+
+
+def test_plan_heights_start_from_the_surface_under_the_object():
+    on_table = {"bowl_pos": [0.1, 0.2, 0.925], "bowl_half_size": [0.054, 0.054, 0.025], "table_z": [0.9]}
+    task = _spec("bowl", "plate")
+    assert start_surface(task, _obs(on_table)) == pytest.approx(0.9)
+    on_cabinet = dict(on_table, bowl_pos=[0.1, 0.2, 1.153])
+    assert start_surface(task, _obs(on_cabinet)) == pytest.approx(1.128)
+    moved = shift_privileged(_obs(on_cabinet), {}, table_z=1.128)
+    assert moved.privileged["table_z"].tolist() == [1.128]
+    assert moved.privileged["bowl_pos"].tolist() == on_cabinet["bowl_pos"]
 
 
 @pytest.mark.slow

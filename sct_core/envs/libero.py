@@ -50,7 +50,8 @@ class _Scene:
         self.task_id = task.task_id
         self.model: mujoco.MjModel = self.env.env.sim.model._model
         self.data: mujoco.MjData = self.env.env.sim.data._data
-        names = [name for sg in task.subgoals for name in sg.args]
+        # the subgoals' names, and every movable object (a planner must see what is in the way)
+        names = [name for sg in task.subgoals for name in sg.args] + list(self.env.env.objects_dict)
         self.state = PrivilegedState(self.model, dict(self.env.env.obj_body_id), names)
         self.cameras = cameras(self.model)
         robot = self.env.env.robots[0]

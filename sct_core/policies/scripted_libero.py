@@ -21,6 +21,8 @@ from sct_core.rotations import quat_to_matrix
 
 GRIP_HALF_WIDTH = 0.036  # objects up to this half width (along the finger axis) fit the 8 cm grip
 RIM_INSET = 0.006  # grasp this far inside the outer edge: the middle of a bowl's wall
+FINGER_REACH = 0.045  # the outer finger's outer face from the grasp point with the gripper open
+FINGER_ROOM = 0.02  # room beside the outer finger that counts as enough
 PICK_PLACE = ("on", "in")
 
 
@@ -39,17 +41,62 @@ def rim_shifts(task: TaskSpec, obs: Observation) -> dict[str, np.ndarray]:
         if half <= GRIP_HALF_WIDTH or obj in shifts:
             continue
         centre = np.asarray(obs.privileged[f"{obj}_pos"])[:2]
-        side = 1.0 if (obs.eef_pos[:2] - centre) @ axis >= 0 else -1.0  # the rim nearer the hand
-        shifts[obj] = side * (half - RIM_INSET) * axis
+        shifts[obj] = _clearer_side(obs, obj, centre, axis, half) * (half - RIM_INSET) * axis
         shifts.setdefault(target, shifts[obj])
     return shifts
 
 
-def shift_privileged(obs: Observation, shifts: dict[str, np.ndarray]) -> Observation:
-    """A copy of `obs` whose `{name}_pos` entries are moved by `shifts[name]` in xy."""
-    if not shifts:
+def start_surface(task: TaskSpec, obs: Observation) -> float:
+    """The surface the first object to pick rests on: the table, or the top of whatever it stands
+    on (a cabinet, a stove, a cookie box). The plan's grasp clearance and carry height are measured
+    from `table_z`, so a bowl on a 25 cm cabinet is otherwise never lifted clear of it."""
+    table = float(np.asarray(obs.privileged["table_z"])[0])
+    for goal in task.subgoals:
+        if goal.predicate in PICK_PLACE and len(goal.args) == 2:
+            obj = goal.args[0]
+            bottom = obs.privileged[f"{obj}_pos"][2] - obs.privileged[f"{obj}_half_size"][2]
+            return max(table, float(bottom))
+    return table
+
+
+def _box_distance(point: np.ndarray, centre: np.ndarray, half: np.ndarray) -> float:
+    """Distance in xy from `point` to an axis-aligned box (0 inside it)."""
+    return float(np.linalg.norm(np.maximum(np.abs(point - centre) - half, 0.0)))
+
+
+def _clearer_side(obs: Observation, obj: str, centre: np.ndarray, axis: np.ndarray, half: float) -> float:
+    """+1 or -1 along the finger axis: the rim whose outer finger has more room from the other
+    objects in `obs.privileged` (ties: the rim nearer the hand)."""
+    others = [
+        key[: -len("_half_size")]
+        for key in obs.privileged
+        if key.endswith("_half_size") and key != f"{obj}_half_size"
+    ]
+    near = 1.0 if (obs.eef_pos[:2] - centre) @ axis >= 0 else -1.0
+    room = {}
+    for side in (near, -near):
+        finger = centre + side * (half - RIM_INSET + FINGER_REACH) * axis
+        room[side] = min(
+            (
+                _box_distance(finger, obs.privileged[f"{o}_pos"][:2], obs.privileged[f"{o}_half_size"][:2])
+                for o in others
+                if obs.privileged[f"{o}_half_size"][2] > 0.003  # regions are flat: nothing to hit
+            ),
+            default=np.inf,
+        )
+    return near if room[near] >= min(room[-near], FINGER_ROOM) else -near
+
+
+def shift_privileged(
+    obs: Observation, shifts: dict[str, np.ndarray], table_z: float | None = None
+) -> Observation:
+    """A copy of `obs` whose `{name}_pos` entries are moved by `shifts[name]` in xy (and whose
+    `table_z` is `table_z`, when given)."""
+    if not shifts and table_z is None:
         return obs
     privileged = dict(obs.privileged)
+    if table_z is not None:
+        privileged["table_z"] = np.array([table_z])
     for name, shift in shifts.items():
         pos = np.array(privileged[f"{name}_pos"], dtype=np.float64)
         pos[:2] += shift
@@ -65,6 +112,7 @@ class LiberoScriptedPolicy(ScriptedPolicy):
     def __init__(self, action_spec: ActionSpec, config: ScriptedPolicyConfig | None = None):
         super().__init__(action_spec, config)
         self._shifts: dict[str, np.ndarray] | None = None
+        self._table_z: float | None = None
 
     def reset(self, task: TaskSpec, seed: int) -> None:
         super().reset(task, seed)
@@ -75,4 +123,5 @@ class LiberoScriptedPolicy(ScriptedPolicy):
             raise RuntimeError("call reset(task, seed) before act()")
         if self._shifts is None:
             self._shifts = rim_shifts(self._task, obs)
-        return super().act(shift_privileged(obs, self._shifts))
+            self._table_z = start_surface(self._task, obs)
+        return super().act(shift_privileged(obs, self._shifts, self._table_z))

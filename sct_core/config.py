@@ -47,7 +47,7 @@ class SCTConfig:
     """Consecutive close-commanded steps after which the grasp phase counts as done."""
     perturb_gripper: bool = False
     """Also perturb the gripper command (off: the policy's open/close decision is kept)."""
-    tau: float = 0.97
+    tau: float = 0.98
     """Termination threshold: stop when the best success-image similarity S_max exceeds it."""
     min_steps_before_stop: int = 20
     """No termination check before this many control steps."""

@@ -88,6 +88,8 @@ class EvalConfig:
     """Folder for the .rrd files."""
     image_size: int = 224
     """Camera image size of the env."""
+    cameras: tuple[str, ...] = ("agentview", "wrist")
+    """Cameras the embedded env renders (fewer is faster; features/termination need theirs)."""
     sct: SCTConfig = field(default_factory=SCTConfig)
     """SCT controller settings (module switches are set per row)."""
 
@@ -123,7 +125,9 @@ def suites_for(cfg: EvalConfig) -> tuple[str, ...]:
 
 
 def _env_kwargs(cfg: EvalConfig) -> tuple:
-    return (("image_size", cfg.image_size),) if cfg.env == "embedded" else ()
+    if cfg.env != "embedded":
+        return ()
+    return (("image_size", cfg.image_size), ("cameras", tuple(cfg.cameras)))
 
 
 def _jobs(

@@ -2,6 +2,7 @@
 to the env step time of the same run (targets: <= 2 ms/step, <= 0.5 MB per episode).
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/recording.py [--steps 300] [--suite goal]
+    MUJOCO_GL=egl .venv/bin/python benchmarks/recording.py --libero-scene   # needs the [libero] extra
 
 Each row runs one real episode on the embedded tabletop benchmark through the SCT runner, with
 the recorder as observer; the policy is a fixed smooth sweep (no early success, so every episode
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -25,13 +27,16 @@ from rerun.chunk import RrdReader
 from rich.console import Console
 from rich.table import Table
 
-from sct_core.config import SCTConfig
-from sct_core.controller import SCTController
-from sct_core.envs.base import TaskSpec, make_env
-from sct_core.features import features_for
-from sct_core.memory import ExperienceMemory
-from sct_core.recording import EpisodeRecorder, RecorderConfig, read_recording
-from sct_core.runner import Episode
+# benchmarks/libero.py (another benchmark) would shadow the `libero` package for --libero-scene
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+from sct_core.config import SCTConfig  # noqa: E402
+from sct_core.controller import SCTController  # noqa: E402
+from sct_core.envs.base import TaskSpec, make_env  # noqa: E402
+from sct_core.features import features_for  # noqa: E402
+from sct_core.memory import ExperienceMemory  # noqa: E402
+from sct_core.recording import EpisodeRecorder, RecorderConfig, read_recording  # noqa: E402
+from sct_core.runner import Episode  # noqa: E402
 
 
 class SweepPolicy:
@@ -139,11 +144,50 @@ CASES = (
 )
 
 
+def libero_scene(directory: Path) -> Table:
+    """Geometry size and time of a real LIBERO scene (libero_spatial task 0) per face budget."""
+    import rerun as rr
+
+    from sct_core.recording.scene import SceneLogger
+
+    env = make_env("libero", "libero_spatial")
+    try:
+        env.reset(0, 0)
+        m = env.model
+        table = Table(
+            title=f"LIBERO libero_spatial task 0 scene: {m.nbody} bodies, {m.ngeom} geoms, "
+            f"{m.nmesh} meshes, {m.nmeshface} faces, {m.ntex} textures"
+        )
+        for col in ("max_mesh_faces", "geometry MB", "first episode s", "later episodes s"):
+            table.add_column(col, justify="right")
+        for budget in (10**9, 30_000, 10_000):
+            scene, row = SceneLogger(m, "world/scene", 256, budget), []
+            for _ in range(2):  # the second episode on a model reuses the decimated meshes
+                path = directory / "scene.rrd"
+                rec = rr.RecordingStream("vla-sct", recording_id="scene")
+                rec.save(path)
+                t = time.perf_counter()
+                scene.log_geometry(rec)
+                rec.flush()
+                rec.disconnect()
+                row.append(time.perf_counter() - t)
+            label = "no limit" if budget == 10**9 else str(budget)
+            table.add_row(label, f"{path.stat().st_size / 1e6:.2f}", f"{row[0]:.2f}", f"{row[1]:.2f}")
+    finally:
+        env.close()
+    return table
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--suite", default="goal", help="embedded suite (goal allows 300 steps)")
+    parser.add_argument("--libero-scene", action="store_true", help="only the LIBERO scene geometry table")
     args = parser.parse_args()
+    if args.libero_scene:
+        with tempfile.TemporaryDirectory() as tmp:
+            Console(width=180).print(libero_scene(Path(tmp)))
+        return
     table = Table(title=f"Rerun recording, {args.steps}-step episodes, embedded {args.suite!r}")
     for col in (
         "case",
@@ -151,6 +195,7 @@ def main() -> None:
         "env ms/step",
         "log ms/step",
         "log p95",
+        "log CPU ms",
         "start ms",
         "end ms",
         "file MB",

@@ -225,10 +225,10 @@ def read_recording(path: str | Path) -> Recording:
     images = {
         entity: {
             step: values["EncodedImage:blob"][0].values.to_numpy(zero_copy_only=False).tobytes()
-            for step, (_, values) in rows.items()
+            for step, (_, values) in by_step.items()
             if "EncodedImage:blob" in values
         }
-        for entity, rows in temporal.items()
+        for entity, by_step in temporal.items()
         if "EncodedImage:blob" in components[entity]
     }
     paths = {

@@ -158,10 +158,6 @@ class EpisodeRecorder:
         self._since_flush = 0
         self._last_time = (0, 0.0)  # step and sim time of the last record
 
-    @property
-    def recording(self) -> bool:
-        return self._rec is not None
-
     def on_episode_start(self, meta: EpisodeMeta, env: Env) -> None:
         if self._rec is not None:
             self._close()  # the previous episode never ended: keep what it wrote

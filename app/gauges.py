@@ -56,7 +56,7 @@ def gauge_rows(record: StepRecord, max_steps: int) -> list[Gauge]:
     best = float(t.best_score) if t is not None else math.nan
     tau = float(t.threshold) if t is not None else math.nan
     # Above τ means "stop": red marks the stop side so a premature stop stands out.
-    rows.append(Gauge("termination S_max", best, 0.0, 1.0, tau, False, f"{_fmt(best)} / τ {_fmt(tau)}"))
+    rows.append(Gauge("S_max vs τ", best, 0.0, 1.0, tau, False, f"{_fmt(best)} / {_fmt(tau)}"))
     n_eff = float(record.lwme.n_eff) if record.lwme is not None else math.nan
     rows.append(
         Gauge(
@@ -87,11 +87,10 @@ def badges(record: StepRecord) -> list[tuple[str, str]]:
     return out
 
 
-def render_html(rows: list[Gauge], badge_list: list[tuple[str, str]], headline: str) -> str:
-    parts = [
-        '<div style="font-size:0.8em;line-height:1.25">',
-        f'<div style="margin-bottom:4px">{html.escape(headline)}</div>',
-    ]
+def render_html(rows: list[Gauge], badge_list: list[tuple[str, str]], note: str = "") -> str:
+    parts = ['<div style="font-size:0.78em;line-height:1.3;padding:0 0.75em">']
+    if note:
+        parts.append(f'<div style="color:#666">{html.escape(note)}</div>')
     for text, color in badge_list:
         parts.append(
             f'<span style="display:inline-block;padding:1px 6px;margin:0 4px 4px 0;border-radius:8px;'
@@ -114,7 +113,7 @@ def render_html(rows: list[Gauge], badge_list: list[tuple[str, str]], headline: 
         )
         parts.append(
             f'<tr><td style="white-space:nowrap;padding-right:6px">{html.escape(g.label)}</td>'
-            f'<td style="width:50%">{bar}</td>'
+            f'<td style="width:45%">{bar}</td>'
             f'<td style="white-space:nowrap;text-align:right;padding-left:6px;font-family:monospace">'
             f"{html.escape(g.text)}</td></tr>"
         )
@@ -128,10 +127,10 @@ class GaugesView:
         # A plain field as well: the step counter tests and scripts read back.
         self.step = server.gui.add_number("Step", 0, step=1, disabled=True)
 
-    def update(self, record: StepRecord, max_steps: int, headline: str) -> None:
-        self.html.content = render_html(gauge_rows(record, max_steps), badges(record), headline)
+    def update(self, record: StepRecord, max_steps: int) -> None:
+        self.html.content = render_html(gauge_rows(record, max_steps), badges(record))
         self.step.value = record.step + 1
 
-    def clear(self, headline: str) -> None:
-        self.html.content = render_html([], [], headline)
+    def clear(self, note: str) -> None:
+        self.html.content = render_html([], [], note)
         self.step.value = 0

@@ -49,7 +49,6 @@ def open_page(url: str, width: int = 1600, height: int = 1000, executable: str =
 
 
 def dismiss_notifications(page) -> None:
-    """Close viser's "software WebGL" toast so screenshots show the scene."""
-    for button in page.locator(".mantine-Notification-root button").all():
-        with contextlib.suppress(Exception):
-            button.click(timeout=1000)
+    """Hide viser's "software WebGL" toast so screenshots show the scene (it animates, so a click
+    on its close button is unreliable under SwiftShader; a style rule is not)."""
+    page.add_style_tag(content="#webgl-software-rendering { display: none !important; }")

@@ -54,7 +54,7 @@ def composite(camera: np.ndarray | None, diag: TerminationDiagnostics | None) ->
             _caption(tile, f"#{k + 1} none")
     info = out[TILE:, SIDE + TILE :]
     info[:] = 250
-    lines = ["module C off" if diag is None else f"S_max {float(diag.best_score):.3f}"]
+    lines = ["not checking" if diag is None else f"S_max {float(diag.best_score):.3f}"]
     if diag is not None:
         lines.append(f"tau   {float(diag.threshold):.3f}")
         stop = np.isfinite(diag.best_score) and diag.best_score > diag.threshold

@@ -3,19 +3,25 @@ scripted stand-in policy, all SCT modules on by default)."""
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Literal
+import os
 
-import tyro
-import viser
+# The app is a web server, usually without a display: render offscreen through EGL unless the
+# user chose a backend. This must run before mujoco is first imported (by the imports below).
+os.environ.setdefault("MUJOCO_GL", "egl")
 
-from app.layout import build_page
-from app.session import EpisodeChoice, Session, SessionOptions
-from app.view import AppView
-from app.wiring import build_recorder, suites_for
-from sct_core.config import SCTConfig, with_modules
+import time  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Literal  # noqa: E402
+
+import tyro  # noqa: E402
+import viser  # noqa: E402
+
+from app.layout import build_page  # noqa: E402
+from app.session import EpisodeChoice, Session, SessionOptions  # noqa: E402
+from app.view import AppView  # noqa: E402
+from app.wiring import build_recorder, suites_for  # noqa: E402
+from sct_core.config import SCTConfig, with_modules  # noqa: E402
 
 
 @dataclass(frozen=True)

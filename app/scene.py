@@ -27,6 +27,25 @@ LWME_ARROW = (44, 160, 44)
 ARROW_METRES_PER_UNIT = 0.12
 
 
+def camera_pose(
+    model: mujoco.MjModel, data: mujoco.MjData, camera: str = "agentview", turn_deg: float = 35.0
+):
+    """Initial viewer camera: look at the objects (free-joint bodies; the model centre if none)
+    from the direction of the policy's `camera`, turned `turn_deg` about +z for depth, 60 % farther.
+    Without that camera: from the front-right, above. `data` must be forwarded (an env after
+    reset). Returns (position, look_at), each (3,)."""
+    free = model.jnt_bodyid[model.jnt_type == mujoco.mjtJoint.mjJNT_FREE]
+    target = data.xpos[free].mean(axis=0) if len(free) else np.asarray(model.stat.center, dtype=float)
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if cam >= 0:
+        offset = 1.6 * (data.cam_xpos[cam] - target)
+    else:
+        offset = 1.6 * np.array([0.8, -0.45, 0.55]) / np.linalg.norm([0.8, -0.45, 0.55])
+    a = np.deg2rad(turn_deg)
+    rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return target + rot @ offset, target
+
+
 def segments(points: np.ndarray) -> np.ndarray:
     """Consecutive point pairs (N, 3) -> (N-1, 2, 3); fewer than 2 points give one degenerate pair
     (viser needs at least one segment)."""
@@ -62,8 +81,9 @@ class SceneView:
 
     # -- model ----------------------------------------------------------------------------------
 
-    def ensure_model(self, model: mujoco.MjModel) -> bool:
-        """Build the mjviser scene for `model` unless it is already drawn; True when (re)built."""
+    def ensure_model(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+        """Build the mjviser scene for `model` unless it is already drawn; True when (re)built.
+        `data` (forwarded) places the initial viewer camera."""
         if model is self._model:
             return False
         self.server.scene.reset()
@@ -75,27 +95,24 @@ class SceneView:
         # Bodies driven by mocap are drawn from mocap arrays, ordered by mocap id.
         ids = np.flatnonzero(model.body_mocapid >= 0)
         self._mocap_bodies = ids[np.argsort(model.body_mocapid[ids])]
-        self._set_camera(model)
+        self._set_camera(model, data)
         self._add_overlays()
         return True
 
-    def _set_camera(self, model: mujoco.MjModel) -> None:
-        center = np.asarray(model.stat.center, dtype=float)
-        extent = float(model.stat.extent)
-        # In front of the table (robot at -x looks towards +x in both of our benchmarks), raised.
-        position = center + extent * np.array([1.1, -0.55, 0.75])
-        self.server.initial_camera.position = tuple(position)
-        self.server.initial_camera.look_at = tuple(center)
+    def _set_camera(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        position, look_at = (tuple(float(x) for x in v) for v in camera_pose(model, data))
+        self.server.initial_camera.position = position
+        self.server.initial_camera.look_at = look_at
         for client in self.server.get_clients().values():
-            client.camera.position = tuple(position)
-            client.camera.look_at = tuple(center)
+            client.camera.position = position
+            client.camera.look_at = look_at
 
     def _add_overlays(self) -> None:
         scene = self.server.scene
         empty = segments(np.zeros((1, 3)))
-        self.previous = scene.add_line_segments("/sct/previous_path", empty, PREVIOUS, thickness=0.004)
-        self.bare = scene.add_line_segments("/sct/bare_path", empty, BARE, thickness=0.004)
-        self.executed = scene.add_line_segments("/sct/executed_path", empty, EXECUTED, thickness=0.006)
+        self.previous = scene.add_line_segments("/sct/previous_path", empty, PREVIOUS, thickness=0.005)
+        self.bare = scene.add_line_segments("/sct/bare_path", empty, BARE, thickness=0.005)
+        self.executed = scene.add_line_segments("/sct/executed_path", empty, EXECUTED, thickness=0.008)
         self.gate_marker = scene.add_icosphere("/sct/gate_open", radius=0.015, color=GATE, visible=False)
         self.gate_label = scene.add_label("/sct/gate_open/label", "gate opened", visible=False)
         self.arrows = scene.add_arrows(

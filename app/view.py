@@ -17,6 +17,14 @@ from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
 PLOT_INTERVAL_S = 0.25
 
 
+LEGEND = (
+    "<small>3-D: executed path <b style='color:#1f77b4'>blue</b> (perturbed steps "
+    "<b style='color:#ff7f0e'>orange</b>), bare policy <b style='color:#969696'>grey</b>, previous run "
+    "<b style='color:#9467bd'>purple</b>, gate opened <b style='color:#d62728'>red dot</b>; arrows: policy "
+    "action grey, LWME mean <b style='color:#2ca02c'>green</b></small>"
+)
+
+
 def outcome_line(result: EpisodeResult) -> str:
     stop = ""
     if result.self_stopped:
@@ -51,14 +59,15 @@ class AppView:
         self.max_steps = int(meta.task.max_steps)
         self.history = History()
         self.last_result = None
-        if not self.scene.ensure_model(env.model):
+        if not self.scene.ensure_model(env.model, env.data):
             self.scene.clear_overlays()
         self.headline = f"{meta.suite} task {meta.task.task_id} · init {meta.init_state} · seed {meta.seed}"
         self.page.title.content = (
-            f"**{meta.task.instruction}**  \n{self.headline} · {meta.protocol} · modules {meta.modules}"
+            f"**{meta.task.instruction}**  \n{self.headline} · {meta.protocol} · modules {meta.modules}  \n"
+            f"{LEGEND}"
         )
         self.page.outcome.content = ""
-        self.page.gauges.clear(self.headline)
+        self.page.gauges.clear("press Play or Step")
         self.page.plots.update(self.history)
         self.page.images.update({name: env.render(name) for name in env.camera_names[:1]}, None)
         self.scene.update_bodies(env.data.xpos, env.data.xquat)
@@ -72,7 +81,7 @@ class AppView:
             self.scene.show_actions(
                 record.eef_pos, record.original_action, record.lwme.mean if record.lwme else None
             )
-            self.page.gauges.update(record, self.max_steps, self.headline)
+            self.page.gauges.update(record, self.max_steps)
             self.page.images.update(record.images, record.termination)
             now = time.perf_counter()
             if now - self._last_plot >= PLOT_INTERVAL_S:

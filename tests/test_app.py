@@ -16,7 +16,7 @@ import viser
 from app.gauges import BAD, GOOD, NEUTRAL, badges, gauge_rows, render_html
 from app.history import History
 from app.images import ImagesView, fit
-from app.scene import EXECUTED, PERTURBED, SceneView, segment_colors, segments
+from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, segment_colors, segments
 from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
 from sct_core.trajectory import TrajectoryScores
 
@@ -114,7 +114,7 @@ def test_gauges_compare_each_score_with_its_threshold():
     assert rows["smoothness"].color == GOOD  # equal to the threshold is not below it
     assert rows["quality"].color == BAD and rows["quality"].text == "0.717 / 0.75"
     # S_max above tau means stop: shown on the red side
-    assert rows["termination S_max"].color == BAD and rows["termination S_max"].threshold == 0.97
+    assert rows["S_max vs τ"].color == BAD and rows["S_max vs τ"].threshold == 0.97
     assert rows["LWME n_eff"].value == 3.5 and rows["LWME n_eff"].color == NEUTRAL
     assert rows["step"].text == "10 / 220" and math.isclose(rows["step"].fraction, 10 / 220)
 
@@ -123,11 +123,11 @@ def test_gauges_before_the_window_is_full_show_unknowns():
     rec = make_record(mujoco.MjData(mujoco.MjModel.from_xml_string(XML)), 0)
     rows = {g.label: g for g in gauge_rows(rec, max_steps=100)}
     assert math.isnan(rows["quality"].value) and rows["quality"].fraction == 0.0
-    assert rows["quality"].color == NEUTRAL and rows["termination S_max"].text == "— / τ —"
+    assert rows["quality"].color == NEUTRAL and rows["S_max vs τ"].text == "— / —"
     text = [t for t, _ in badges(rec)]
     assert "gate closed" in text and "running" in text
-    html = render_html(gauge_rows(rec, 100), badges(rec), "a <b> headline")
-    assert "a &lt;b&gt; headline" in html  # escaped
+    html = render_html(gauge_rows(rec, 100), badges(rec), "a <b> note")
+    assert "a &lt;b&gt; note" in html  # escaped
 
 
 def test_history_series_have_gaps_where_nothing_was_computed(model_data):
@@ -154,10 +154,24 @@ def test_fit_resizes_and_accepts_grayscale():
 # -- drawing on a real server -----------------------------------------------------------------
 
 
+def test_camera_looks_at_the_objects_from_the_policy_camera_side():
+    xml = XML.replace(
+        "<worldbody>", '<worldbody><camera name="agentview" pos="1 0 1" xyaxes="0 1 0 -0.7 0 0.7"/>'
+    )
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    position, look_at = camera_pose(m, d, turn_deg=0.0)
+    np.testing.assert_allclose(look_at, [0.1, 0, 0.05])  # the one free body
+    np.testing.assert_allclose(position, look_at + 1.6 * (np.array([1, 0, 1]) - look_at))
+    turned, _ = camera_pose(m, d, turn_deg=90.0)
+    np.testing.assert_allclose(turned - look_at, [0, 1.6 * 0.9, 1.6 * 0.95], atol=1e-9)
+
+
 def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     m, d = model_data
     view = SceneView(server)
-    assert view.ensure_model(m) and not view.ensure_model(m)
+    assert view.ensure_model(m, d) and not view.ensure_model(m, d)
     assert view.mujoco is not None and not view.mujoco.camera_tracking_enabled
     path = np.array([[0, 0, 0.3], [0.1, 0, 0.3], [0.2, 0.1, 0.3]])
     view.update_paths(path, path * 0.5, np.array([False, True, False]))
@@ -172,7 +186,7 @@ def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     assert not view.arrows.visible
     view.update_bodies(d.xpos, d.xquat)  # from record arrays, mocap body included
     # a different model (another suite) rebuilds the scene
-    assert view.ensure_model(mujoco.MjModel.from_xml_string(XML))
+    assert view.ensure_model(mujoco.MjModel.from_xml_string(XML), d)
 
 
 def test_images_composite_camera_and_top_matches(server):

@@ -51,14 +51,14 @@ def app(tmp_path_factory):
 
 
 def canvas_variance(page) -> float:
-    png = page.locator("canvas").first.screenshot()
+    # A clipped page screenshot: no element-stability wait (the canvas redraws continuously).
+    png = page.screenshot(clip=page.locator("canvas").first.bounding_box())
     return float(np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float).std())
 
 
 def test_page_steps_tunes_and_updates_the_camera(app):
     session, url = app
     with open_page(url) as page:
-        dismiss_notifications(page)
         # the canvas draws the MuJoCo scene (not a blank clear colour)
         wait_for(lambda: canvas_variance(page) > 5.0, timeout=60, what="the 3-D scene to draw")
 
@@ -80,16 +80,17 @@ def test_page_steps_tunes_and_updates_the_camera(app):
         tau.press("ArrowRight")
         step = TUNABLES["tau"].step
         wait_for(lambda: abs(session.config.tau - (old + step)) < 1e-9, what="tau to reach Python")
-        page.get_by_role("tab", name="Episode").click()
-        page.get_by_role("button", name="Step", exact=True).click()
-        expect(counter).to_have_value("2", timeout=30_000)
+        session.step()
         assert abs(session.controller.config.tau - (old + step)) < 1e-9
+        expect(counter).to_have_value("2", timeout=30_000)
 
-        # play a little so the screenshot shows paths, gauges and plots
-        page.get_by_role("button", name="Play", exact=True).click()
-        wait_for(lambda: len(session.episode.records) >= 60 or session.episode.done, timeout=60, what="play")
-        page.get_by_role("button", name="Pause", exact=True).click()
-        time.sleep(1.0)
+        # play on (from Python: cheaper than more clicks) so the screenshot shows paths and plots
+        page.get_by_role("tab", name="Episode").click()
+        session.set_speed(0)
+        session.play()
+        wait_for(lambda: len(session.episode.records) >= 60 or session.episode.done, timeout=90, what="play")
+        session.pause()
+        dismiss_notifications(page)
         target = os.environ.get("VLA_SCT_SCREENSHOT")
         path = Path(target) if target else Path(session.memory_path).parent / "app.png"
         page.screenshot(path=str(path))

@@ -5,19 +5,26 @@ memory-bandwidth floor (reading the float32 memory matrix once), measured side b
     .venv/bin/python benchmarks/termination.py --counts 100 1000
 
 The 224x224x3 matrix at N = 10 000 is 6 GB of float32: make sure the machine has the memory.
-Times are the minimum over repeats (least disturbed by other load on the machine).
+All candidates run once per round, interleaved; times are the minimum over rounds, ratios the
+median of the within-round ratios (fair when other load on the machine comes and goes).
 """
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
+import os
 
-import numpy as np
-import tyro
-from tqdm import tqdm
+# One BLAS thread (as the eval workers run), so the mat-vec and the one-threaded floor compare
+# like with like on a shared machine; export OPENBLAS_NUM_THREADS to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from sct_core.termination import Preprocess, TerminationDetector
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+
+import numpy as np  # noqa: E402
+import tyro  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from sct_core.termination import Preprocess, TerminationDetector  # noqa: E402
 
 TASK = "bench"
 IMAGE_SHAPE = (224, 224, 3)  # what the camera gives; Preprocess decides what is compared
@@ -29,27 +36,26 @@ class Args:
     """memory sizes N"""
     naive_max: int = 1_000
     """the naive loop is timed over at most this many memories and scaled linearly beyond"""
-    min_time: float = 0.3
+    min_time: float = 1.0
     """seconds of repeats per measurement (at least 3 repeats)"""
     distinct_images: int = 64
     """distinct random images cycled to fill the memory (content does not change the cost)"""
 
 
-def best_time(fn, min_time: float) -> float:
-    """Minimum seconds of fn() over repeats lasting about min_time (at least 3)."""
-    times: list[float] = []
+def timed_rounds(fns: dict, min_time: float) -> dict[str, np.ndarray]:
+    """Seconds of each fn() per round, all fns run once per round (at least 3 rounds, about
+    min_time in all). Interleaving gives every candidate the same background load, so ratios
+    taken within a round stay fair on a busy machine."""
+    times: dict[str, list[float]] = {name: [] for name in fns}
     start = time.perf_counter()
-    while len(times) < 3 or time.perf_counter() - start < min_time:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
-def read_floor(rows: np.ndarray, min_time: float) -> float:
-    """Time to stream the matrix through the CPU once: the fastest of a few pure-read reductions."""
-    kernels = (lambda: np.add.reduce(rows, axis=0), lambda: rows.max(), lambda: rows.sum())
-    return min(best_time(k, min_time) for k in kernels)
+    rounds = 0
+    while rounds < 3 or time.perf_counter() - start < min_time:
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+        rounds += 1
+    return {name: np.array(t) for name, t in times.items()}
 
 
 def run_case(pre: Preprocess, n: int, pool: np.ndarray, query: np.ndarray, args: Args) -> dict:
@@ -59,9 +65,6 @@ def run_case(pre: Preprocess, n: int, pool: np.ndarray, query: np.ndarray, args:
         det.extend([pool[i % len(pool)] for i in range(start, min(n, start + chunk))], TASK)
     x = det.vector(query, TASK)
     rows = det.matrix(TASK)  # the very matrix the detector scores
-    floor = read_floor(rows, args.min_time)
-    vec = best_time(lambda: int(np.argmax(det.scores_of(x, TASK))), args.min_time)
-    e2e = best_time(lambda: det.best_match(query, TASK), args.min_time)
     # Naive: what one writes without the standardised matrix (vectors already preprocessed).
     xq = pre(query).astype(np.float64)
     m = min(n, args.naive_max)
@@ -70,16 +73,33 @@ def run_case(pre: Preprocess, n: int, pool: np.ndarray, query: np.ndarray, args:
     def naive():
         return max(range(m), key=lambda i: np.corrcoef(xq, mem_vecs[i])[0, 1])
 
-    naive_t = best_time(naive, min(args.min_time, 0.1)) * n / m
     assert det.best_match(query, TASK).index % len(pool) == naive() % len(pool)  # same answer
+    t = timed_rounds(
+        {
+            # the floor: the fastest pure read of the matrix (numpy reductions, one thread)
+            "sum0": lambda: np.add.reduce(rows, axis=0),
+            "max": lambda: rows.max(),
+            "sum": lambda: rows.sum(),
+            "vec": lambda: int(np.argmax(det.scores_of(x, TASK))),
+            "e2e": lambda: det.best_match(query, TASK),
+            "naive": naive,
+        },
+        args.min_time,
+    )
+    floor = np.minimum.reduce([t["sum0"], t["max"], t["sum"]])
+    naive_t = t["naive"] * n / m
     return dict(
         n=n,
         label=label(pre),
         mb=rows.nbytes / 1e6,
-        floor=floor,
-        vec=vec,
-        e2e=e2e,
-        naive=naive_t,
+        floor=floor.min(),
+        vec=t["vec"].min(),
+        e2e=t["e2e"].min(),
+        naive=naive_t.min(),
+        vec_floor=float(np.median(t["vec"] / floor)),
+        naive_vec=float(np.median(naive_t / t["vec"])),
+        naive_floor=float(np.median(naive_t / floor)),
+        rounds=len(floor),
         naive_scaled=n > m,
     )
 
@@ -100,19 +120,23 @@ def main(args: Args) -> None:
     ms = 1e3
     print(
         "| image | N | matrix MB | floor ms | vectorised ms | vec/floor | best_match ms | naive ms "
-        "| naive/vec | naive/floor |"
+        "| naive/vec | naive/floor | rounds |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         star = "*" if r["naive_scaled"] else ""
         print(
             f"| {r['label']} | {r['n']} | {r['mb']:.1f} | {r['floor'] * ms:.3f} | {r['vec'] * ms:.3f} | "
-            f"{r['vec'] / r['floor']:.2f} | {r['e2e'] * ms:.3f} | {r['naive'] * ms:.1f}{star} | "
-            f"{r['naive'] / r['vec']:.0f} | {r['naive'] / r['floor']:.0f} |"
+            f"{r['vec_floor']:.2f} | {r['e2e'] * ms:.3f} | {r['naive'] * ms:.1f}{star} | "
+            f"{r['naive_vec']:.0f} | {r['naive_floor']:.0f} | {r['rounds']} |"
         )
-    print(f"\n* naive loop timed on {args.naive_max} memories and scaled linearly to N.")
+    print("\nTimes: minimum over the rounds. Ratios: median over rounds of the ratio within a round.")
+    print(f"* naive loop timed on {args.naive_max} memories and scaled linearly to N.")
     print("vectorised: one float32 mat-vec + argmax on a prepared query; best_match adds preprocessing.")
-    print("naive/floor bounds naive/vec for any implementation that must read the float32 matrix.")
+    threads = os.environ["OPENBLAS_NUM_THREADS"]
+    print("floor: fastest of np.add.reduce(axis=0) / max / sum over the matrix (one thread);")
+    print(f"vectorised: OpenBLAS sgemv with OPENBLAS_NUM_THREADS={threads}.")
+    print("naive/floor: the speed-up a float32 scan that only reads the matrix once could reach.")
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ to the env step time of the same run (targets: <= 2 ms/step, <= 0.5 MB per episo
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/recording.py [--steps 300] [--suite goal]
     MUJOCO_GL=egl .venv/bin/python benchmarks/recording.py --libero-scene   # needs the [libero] extra
+    .venv/bin/python benchmarks/recording.py --screenshot FILE.rrd OUT.png  # the layout, headless Chromium
 
 Each row runs one real episode on the embedded tabletop benchmark through the SCT runner, with
 the recorder as observer; the policy is a fixed smooth sweep (no early success, so every episode
@@ -178,12 +179,59 @@ def libero_scene(directory: Path) -> Table:
     return table
 
 
+def screenshot(rrd: Path, png: Path, wait_s: float = 45.0) -> None:
+    """Open `rrd` in the Rerun web viewer that ships with rerun-sdk, served on 127.0.0.1, in
+    headless Chromium (software WebGL) and save what it shows: the default layout at the last
+    step."""
+    import socket
+    import subprocess
+
+    from playwright.sync_api import sync_playwright
+
+    def free_port() -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    grpc, web = free_port(), free_port()
+    viewer = [str(Path(sys.executable).with_name("rerun")), str(rrd), "--web-viewer", "--bind", "127.0.0.1"]
+    viewer += ["--port", str(grpc), "--web-viewer-port", str(web)]
+    server = subprocess.Popen(
+        viewer, env={**os.environ, "BROWSER": "true"}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        time.sleep(3)
+        args = ["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader", "--disable-quic"]
+        args += [
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+        ]
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            page.goto(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy")
+            page.wait_for_timeout(1000 * wait_s)  # software WebGL: the page needs tens of seconds
+            page.screenshot(path=str(png))
+            browser.close()
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--suite", default="goal", help="embedded suite (goal allows 300 steps)")
     parser.add_argument("--libero-scene", action="store_true", help="only the LIBERO scene geometry table")
+    parser.add_argument(
+        "--screenshot", nargs=2, type=Path, metavar=("RRD", "PNG"), help="only a picture of RRD in the viewer"
+    )
     args = parser.parse_args()
+    if args.screenshot:
+        screenshot(*args.screenshot)
+        return
     if args.libero_scene:
         with tempfile.TemporaryDirectory() as tmp:
             Console(width=180).print(libero_scene(Path(tmp)))

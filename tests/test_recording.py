@@ -27,7 +27,7 @@ from sct_core.envs.base import TaskSpec
 from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
 from sct_core.recording import entities as E
 from sct_core.recording.columns import ColumnBuffer
-from sct_core.recording.geometry import primitive_batch, quat_wxyz_to_xyzw
+from sct_core.recording.geometry import geom_rgba, primitive_batch, quat_wxyz_to_xyzw, visual_geoms
 from sct_core.recording.meshes import decimate, face_caps
 from sct_core.recording.reader import blueprint_views, complete_prefix
 from sct_core.recording.recorder import recording_filename
@@ -332,6 +332,34 @@ def test_scene_geometry_once_and_moving_body_transforms(recorded, records, env):
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     assert rows[f"/{E.SCENE_ROOT}/bodies/table"] == 1  # a static body is posed once, not per step
     assert rows[f"/{E.SCENE_ROOT}/bodies/eef"] == 1 + len(records)  # a moving one at every step
+
+
+def test_which_geoms_are_drawn():
+    xml = """<mujoco><worldbody>
+      <geom name="floor" type="plane" size="1 1 .1"/>
+      <geom name="leg" type="box" size=".01 .01 .1" contype="0" conaffinity="0"/>
+      <geom name="hidden" type="box" size=".1 .1 .1" group="3"/>
+      <geom name="clear" type="box" size=".1 .1 .1" rgba="1 1 1 0"/>
+      <body name="link"><freejoint/>
+        <geom name="link_collision" type="box" size=".05 .05 .05" group="0"/>
+        <geom name="link_visual" type="sphere" size=".05" group="1" contype="0" conaffinity="0"/>
+      </body>
+      <body name="object"><freejoint/><geom name="object" type="box" size=".02 .02 .02" group="2"/></body>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    drawn = {b: [m.geom(g).name for g in visual_geoms(m, b)] for b in range(m.nbody)}
+    assert drawn[0] == ["floor", "leg"]  # a colliding floor stays next to visual-only legs
+    assert drawn[m.body("link").id] == ["link_visual"]  # robosuite style: collision under visual
+    assert drawn[m.body("object").id] == ["object"]  # collision-only body: its collision geom
+
+
+def test_textured_primitive_colour_is_the_mean_texture_colour():
+    xml = """<mujoco><asset>
+      <texture name="wood" type="2d" builtin="flat" rgb1="0.6 0.4 0.2" width="8" height="8"/>
+      <material name="wood" texture="wood" rgba="1 1 1 1"/></asset>
+      <worldbody><geom name="top" type="box" size=".1 .1 .1" material="wood"/></worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    np.testing.assert_allclose(geom_rgba(m, 0), [153, 102, 51, 255], atol=1)
 
 
 def test_capsule_batch_matches_mujoco_ends(env):

@@ -3,6 +3,7 @@ both end-effector paths, and the score and action time series."""
 
 from __future__ import annotations
 
+import numpy as np
 import rerun.blueprint as rrb
 
 from sct_core.recording import entities as E
@@ -15,13 +16,18 @@ def _whole_past(timeline: str) -> rrb.VisibleTimeRange:
     )
 
 
-def default_blueprint(camera_names: tuple[str, ...] | list[str]) -> rrb.Blueprint:
+def default_blueprint(
+    camera_names: tuple[str, ...] | list[str], view_point: tuple[np.ndarray, np.ndarray] | None = None
+) -> rrb.Blueprint:
+    """The layout; `view_point` (eye, target) aims the 3-D view (default: Rerun fits the scene)."""
+    eye = None if view_point is None else rrb.EyeControls3D(position=view_point[0], look_target=view_point[1])
     images = [rrb.Spatial2DView(origin=E.camera_entity(c), name=c) for c in camera_names]
     images.append(rrb.Spatial2DView(origin=E.NEAREST_SUCCESS, name="nearest success"))
     scene = rrb.Spatial3DView(
         origin=E.WORLD,
         name="scene: executed (orange) vs bare policy (blue)",
         time_ranges=[_whole_past(E.STEP), _whole_past(E.SIM_TIME)],
+        eye_controls=eye,
     )
     scores = rrb.Vertical(
         rrb.TimeSeriesView(origin=E.SCORES_TRAJECTORY, name="trajectory scores"),

@@ -1,10 +1,11 @@
 """MuJoCo geoms -> static Rerun geometry, attached to the frames of their bodies.
 
-Every column of every chunk carries its own schema metadata (about 1 kB per column in a file),
-so one entity per geom made the tabletop scene ~0.4 MB per episode. Primitives (boxes, spheres,
-ellipsoids, capsules, cylinders) are therefore batched: one entity per body and shape, one
-instance per geom. Meshes and textured planes go through rerun-loader-mjcf's `log_geom`;
-untextured planes (which the loader skips) are drawn as flat quads.
+Which geoms are drawn: see `visual_geoms`. Every column of every chunk carries its own schema
+metadata (about 1 kB per column in a file), so one entity per geom made the tabletop scene
+~0.4 MB per episode. Primitives (boxes, spheres, ellipsoids, capsules, cylinders) are therefore
+batched: one entity per body and shape, one instance per geom, coloured by material and mean
+texture colour. Meshes and textured planes go through rerun-loader-mjcf's `log_geom` (with
+their textures); untextured planes (which the loader skips) are drawn as flat quads.
 """
 
 from __future__ import annotations
@@ -33,19 +34,32 @@ def geom_name(model: mujoco.MjModel, geom: int) -> str:
     return model.geom(geom).name or f"geom_{geom}"
 
 
+def _alpha(model: mujoco.MjModel, geom: int) -> float:
+    mat = model.geom_matid[geom]
+    return float(model.mat_rgba[mat, 3] if mat >= 0 else model.geom_rgba[geom, 3])
+
+
 def visual_geoms(model: mujoco.MjModel, body: int) -> list[int]:
-    """The geoms drawn for a body, by the loader's rule: the visual-only ones (no contacts, not
-    group 3), or the collision geoms when a body has no visual one."""
-    geoms = np.flatnonzero(model.geom_bodyid == body)
-    visual = [g for g in geoms if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0]
-    visual = [g for g in visual if model.geom_group[g] != 3]
-    return [int(g) for g in (visual or geoms)]
+    """The geoms drawn for a body, close to what MuJoCo's renderer shows by default: groups 0-2
+    and not fully transparent, except that a collision geom is left out when the same body has a
+    visual-only geom (no contacts) in a higher group. That hides robosuite's collision boxes
+    (group 0) under LIBERO's visual meshes (group 1) but keeps a floor that collides next to
+    visual-only table legs in the same group."""
+    geoms = [int(g) for g in np.flatnonzero(model.geom_bodyid == body)]
+    geoms = [g for g in geoms if model.geom_group[g] <= 2 and _alpha(model, g) > 0]
+    visual_only = {g for g in geoms if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0}
+    top = max((model.geom_group[g] for g in visual_only), default=-1)
+    return [g for g in geoms if g in visual_only or model.geom_group[g] >= top]
 
 
 def geom_rgba(model: mujoco.MjModel, geom: int) -> np.ndarray:
-    """uint8 RGBA: the material colour when the geom has a material, else the geom's own."""
+    """uint8 RGBA as MuJoCo shades it on average: the material colour (or the geom's own) times
+    the mean colour of the material's texture, which primitives here are drawn without."""
     mat = model.geom_matid[geom]
-    rgba = model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[geom]
+    rgba = np.array(model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[geom], dtype=np.float64)
+    if has_texture(model, geom):
+        tex = model.tex(model.mat_texid[mat, mujoco.mjtTextureRole.mjTEXROLE_RGB]).data
+        rgba[:3] *= tex.reshape(-1, tex.shape[-1])[:, :3].mean(axis=0) / 255.0
     return np.round(np.clip(rgba, 0, 1) * 255).astype(np.uint8)
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import rerun as rr
+import rerun.blueprint as rrb
 from rerun.chunk import OptimizationProfile, RrdReader
 
 from sct_core.recording import entities as E
@@ -155,6 +156,7 @@ class EpisodeRecorder:
         self._scene_cache: SceneLogger | None = None
         self._buffer = ColumnBuffer()
         self._meta: dict = {}
+        self._blueprint: rrb.Blueprint | None = None
         self._since_flush = 0
         self._last_time = (0, 0.0)  # step and sim time of the last record
 
@@ -176,7 +178,10 @@ class EpisodeRecorder:
             E.APP_ID, recording_id=meta.episode_id, batcher_config=rr.ChunkBatcherConfig.NEVER()
         )
         rec.set_log_time_enabled(False)  # the step and sim_time timelines say when
-        rec.save(self.path, default_blueprint=default_blueprint(cameras))
+        scene = self._scene_for(env.model) if self.config.scene else None
+        view_point = scene.view_point(cameras[0]) if scene is not None else None
+        self._blueprint = default_blueprint(cameras, view_point)
+        rec.save(self.path, default_blueprint=self._blueprint)
         rec.send_recording_name(f"{meta.suite} task {meta.task.task_id} init {meta.init_state}")
         rec.set_time(E.STEP, sequence=0)
         rec.set_time(E.SIM_TIME, duration=0.0)
@@ -188,21 +193,24 @@ class EpisodeRecorder:
         )
         StepLogger.log_static(rec)
         self._steps = StepLogger(self._buffer, self.config.jpeg_quality, cameras, self.config.max_image_side)
-        self._scene = None
-        if self.config.scene:
-            if self._scene_cache is None or self._scene_cache.model is not env.model:
-                # kept across episodes on the same model: mesh decimation is done once
-                self._scene_cache = SceneLogger(
-                    env.model, E.SCENE_ROOT, self.config.max_texture, self.config.max_mesh_faces
-                )
-            self._scene = self._scene_cache
-            self._scene.reset_poses()
-            self._scene.log_geometry(rec)
+        self._scene = scene
+        if scene is not None:
+            scene.reset_poses()
+            scene.log_geometry(rec)
         rec.flush()
         self._rec = rec
         self._since_flush = 0
         self._last_time = (0, 0.0)
         _OPEN.add(self)
+
+    def _scene_for(self, model) -> SceneLogger:
+        """The scene logger of `model`, kept across episodes on the same model (so its mesh
+        decimation is done once)."""
+        if self._scene_cache is None or self._scene_cache.model is not model:
+            self._scene_cache = SceneLogger(
+                model, E.SCENE_ROOT, self.config.max_texture, self.config.max_mesh_faces
+            )
+        return self._scene_cache
 
     def on_step(self, record: StepRecord) -> None:
         if self._rec is None:
@@ -239,7 +247,7 @@ class EpisodeRecorder:
             path.unlink(missing_ok=True)
             self.path = None
             return
-        compact(path, self._meta["cameras"])
+        compact(path, self._blueprint)
 
     def close(self) -> None:
         """Stop recording the current episode (keeping what was written)."""
@@ -261,7 +269,7 @@ class EpisodeRecorder:
         self._scene = None
 
 
-def compact(path: Path, camera_names: list[str] | tuple[str, ...]) -> None:
+def compact(path: Path, blueprint: rrb.Blueprint) -> None:
     """Merge the many small per-flush chunks of `path` into large ones and add the default
     blueprint; written to a temporary file that atomically replaces `path`."""
     path = Path(path)
@@ -271,7 +279,7 @@ def compact(path: Path, camera_names: list[str] | tuple[str, ...]) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
     try:
-        rec.save(tmp, default_blueprint=default_blueprint(tuple(camera_names)))
+        rec.save(tmp, default_blueprint=blueprint)
         rec.send_chunks(store)
         rec.flush()
         rec.disconnect()

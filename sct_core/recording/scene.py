@@ -103,6 +103,22 @@ class SceneLogger:
         self._logger.log_data(data, recording=rec)
         return written
 
+    def view_point(self, camera: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(eye position, look target) for the 3-D view at the model's initial pose: the target is
+        the centre of the moving bodies, the eye the named MuJoCo camera pulled back by a third
+        (or, without such a camera, a point up and to the front of the target)."""
+        data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, data)
+        points = data.xpos[self.moving_bodies] if len(self.moving_bodies) else data.xpos
+        target = points.mean(axis=0)
+        cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera) if camera else -1
+        if cam >= 0:
+            eye = target + 1.3 * (data.cam_xpos[cam] - target)
+        else:
+            radius = max(float(np.linalg.norm(points - target, axis=1).max()), 0.5)
+            eye = target + radius * np.array([2.0, 0.0, 1.2])
+        return eye, target
+
     def reset_poses(self) -> None:
         """Forget the poses logged so far (a new episode logs every moving body again)."""
         self._last = None

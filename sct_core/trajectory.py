@@ -162,7 +162,7 @@ class TrajectoryConfig:
     # Defaults fitted by `vla-sct calibrate` on the embedded benchmark's clean-expert vs degraded
     # 24-step windows at 20 Hz: see docs/calibration.md for the command and the tables.
     a: float = 0.0118
-    b: float = 0.000991
+    b: float = 0.00101
     k: float = 0.749
     mu: float = 8.21e-06
     w_rot: float = 0.154

@@ -171,6 +171,8 @@ class Session:
             self.steps_run += 1
             if self.episode.done:
                 self._finish()
+            elif not self.playing:
+                self.view.flush(plots=True)  # a single step is always shown at once
             return record
 
     @on_worker
@@ -267,6 +269,7 @@ class Session:
 
     def pause(self) -> None:
         self.playing = False
+        self._submit(lambda: self.view.flush(plots=True))
 
     def set_speed(self, steps_per_s: float) -> None:
         self.speed = max(0.0, float(steps_per_s))

@@ -13,8 +13,11 @@ from app.scene import SceneView
 from sct_core.envs.base import Env
 from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
 
-# Plots resend whole series; at 20+ steps/s a few redraws a second read the same and cost less.
-PLOT_INTERVAL_S = 0.25
+# The browser, not physics, is the bottleneck (software WebGL on a small machine): while playing,
+# the page is redrawn at most this often with the latest step, however fast the episode runs.
+# Single steps, pauses and episode ends always draw (`flush`). Plots resend whole series: rarer.
+DRAW_INTERVAL_S = 0.1
+PLOT_INTERVAL_S = 0.5
 
 
 LEGEND = (
@@ -49,7 +52,9 @@ class AppView:
         self.max_steps = 1
         self.headline = "no episode yet"
         self.last_result: EpisodeResult | None = None
-        self.steps_drawn = 0
+        self.frames_drawn = 0
+        self._pending: StepRecord | None = None
+        self._last_draw = 0.0
         self._last_plot = 0.0
 
     # -- EpisodeObserver ------------------------------------------------------------------------
@@ -59,6 +64,7 @@ class AppView:
         self.max_steps = int(meta.task.max_steps)
         self.history = History()
         self.last_result = None
+        self._pending = None
         if not self.scene.ensure_model(env.model, env.data):
             self.scene.clear_overlays()
         self.headline = f"{meta.suite} task {meta.task.task_id} · init {meta.init_state} · seed {meta.seed}"
@@ -74,6 +80,18 @@ class AppView:
 
     def on_step(self, record: StepRecord) -> None:
         self.history.add(record)
+        self._pending = record
+        if time.perf_counter() - self._last_draw >= DRAW_INTERVAL_S:
+            self.flush()
+
+    def flush(self, plots: bool = False) -> None:
+        """Draw the latest step now if it is not on the page yet (and the plots when asked)."""
+        record, self._pending = self._pending, None
+        if record is None:
+            if plots:
+                self.page.plots.update(self.history)
+            return
+        self._last_draw = time.perf_counter()
         with self.server.atomic():
             self.scene.update_bodies(record.body_xpos, record.body_xquat)
             self.scene.update_paths(self.history.path(), self.history.bare_path(), self.history.perturbed)
@@ -83,15 +101,14 @@ class AppView:
             )
             self.page.gauges.update(record, self.max_steps)
             self.page.images.update(record.images, record.termination)
-            now = time.perf_counter()
-            if now - self._last_plot >= PLOT_INTERVAL_S:
+            if plots or self._last_draw - self._last_plot >= PLOT_INTERVAL_S:
                 self.page.plots.update(self.history)
-                self._last_plot = now
-        self.steps_drawn += 1
+                self._last_plot = self._last_draw
+        self.frames_drawn += 1
 
     def on_episode_end(self, result: EpisodeResult) -> None:
         self.last_result = result
-        self.page.plots.update(self.history)
+        self.flush(plots=True)
         self.page.outcome.content = outcome_line(result)
 
     # -- extras ---------------------------------------------------------------------------------

@@ -14,11 +14,13 @@ import argparse
 import contextlib
 import os
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+# This file is benchmarks/app.py: keep its folder off sys.path so `app` is the package, not us.
+sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import viser  # noqa: E402
 
@@ -41,11 +43,16 @@ def play_for(session: Session, seconds: float) -> tuple[int, float]:
     return session.steps_run - start_steps, time.perf_counter() - t0
 
 
-def slider_latency(session: Session, page, repeats: int) -> tuple[list[float], list[float]]:
-    page.get_by_role("tab", name="SCT knobs").click()
+def slider_latency(session: Session, page, repeats: int) -> dict[str, list[float]]:
+    """Three clocks per key press on the quality-threshold slider while playing at 20 steps/s:
+    the browser's keydown (`Date.now()` in the page, same machine clock as `time.time()`), the new
+    value in the session config, and the first StepRecord carrying it. The Playwright round trip
+    (press call to config) is also kept: under load it is dominated by the renderer being busy."""
+    page.get_by_role("tab", name="SCT knobs").click(no_wait_after=True, timeout=120_000)
+    page.evaluate("document.addEventListener('keydown', () => { window.__keydown = Date.now(); }, true)")
     slider = page.get_by_role("slider").nth(list(TUNABLES).index("quality_threshold"))
     slider.focus()
-    arrive, effect = [], []
+    out: dict[str, list[float]] = {"event": [], "effect": [], "roundtrip": []}
     session.set_speed(20)
     for k in range(repeats):
         if not session.playing:
@@ -55,16 +62,20 @@ def slider_latency(session: Session, page, repeats: int) -> tuple[list[float], l
         t0 = time.perf_counter()
         slider.press("ArrowRight" if k % 2 == 0 else "ArrowLeft")
         while session.config.quality_threshold == old:
-            time.sleep(0.002)
-        arrive.append(time.perf_counter() - t0)
+            time.sleep(0.001)
+        arrived_wall, arrived = time.time(), time.perf_counter()
         new = session.config.quality_threshold
         while not (session.episode.records and session.episode.records[-1].quality_threshold == new):
             if session.episode.done:
                 session.play()
-            time.sleep(0.002)
-        effect.append(time.perf_counter() - t0)
+            time.sleep(0.001)
+        effect = time.perf_counter()
+        keydown = page.evaluate("window.__keydown") / 1000.0
+        out["event"].append(arrived_wall - keydown)
+        out["effect"].append(arrived_wall - keydown + effect - arrived)
+        out["roundtrip"].append(arrived - t0)
     session.pause()
-    return arrive, effect
+    return out
 
 
 def main() -> None:
@@ -90,7 +101,7 @@ def main() -> None:
             with open_page(f"http://127.0.0.1:{server.get_port()}") as page:
                 steps, secs = play_for(session, args.seconds)
                 rows.append(("headless Chromium connected", steps, secs))
-                arrive, effect = slider_latency(session, page, args.repeats)
+                latency = slider_latency(session, page, args.repeats)
         finally:
             session.close()
             with contextlib.suppress(Exception):
@@ -106,8 +117,14 @@ def main() -> None:
     print(f"\nslider-to-effect latency over {args.repeats} key presses (target < 0.5 s):\n")
     print("| measure | median s | max s |")
     print("|---|---:|---:|")
-    print(f"| key press -> session config | {statistics.median(arrive):.3f} | {max(arrive):.3f} |")
-    print(f"| key press -> first StepRecord with it | {statistics.median(effect):.3f} | {max(effect):.3f} |")
+    names = {
+        "event": "browser keydown -> session config",
+        "effect": "browser keydown -> first StepRecord with it",
+        "roundtrip": "Playwright press() -> session config",
+    }
+    for key, name in names.items():
+        print(f"| {name} | {statistics.median(latency[key]):.3f} | {max(latency[key]):.3f} |")
+    print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

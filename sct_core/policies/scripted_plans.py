@@ -102,8 +102,9 @@ def place(name: str, target: str, inside: bool) -> list[Move]:
     ]
 
 
-def push(name: str, region: str, obs: Observation) -> list[Move]:
-    """Push the object along the straight line from where it is now to the region's centre."""
+def push(name: str, region: str, obs: Observation, offset: np.ndarray) -> list[Move]:
+    """Push the object along the straight line from where it is now to the region's centre; the
+    grasp offset shifts the pusher's line (off-centre pushes turn the object or miss it)."""
     start, goal = _p(obs, f"{name}_pos"), _p(obs, f"{region}_pos")
     d = goal[:2] - start[:2]
     d = d / max(np.linalg.norm(d), 1e-6)
@@ -111,11 +112,11 @@ def push(name: str, region: str, obs: Observation) -> list[Move]:
     low = table_z(obs) + PAD_CLEARANCE
 
     def behind(o: Observation, z: float) -> np.ndarray:
-        xy = _p(o, f"{name}_pos")[:2] - d * (reach + 0.02)
+        xy = _p(o, f"{name}_pos")[:2] - d * (reach + 0.02) + offset
         return np.array([xy[0], xy[1], z])
 
     def through(o: Observation) -> np.ndarray:
-        xy = _p(o, f"{region}_pos")[:2] - d * reach
+        xy = _p(o, f"{region}_pos")[:2] - d * reach + offset
         return np.array([xy[0], xy[1], low])
 
     def arrived(o: Observation) -> bool:
@@ -164,7 +165,7 @@ def plan(goal: Subgoal, obs: Observation, offset: np.ndarray, drawer_travel: flo
     if p in ("on", "in"):
         return pick(args[0], offset) + place(args[0], args[1], inside=p == "in")
     if p == "at":
-        return push(args[0], args[1], obs)
+        return push(args[0], args[1], obs, offset)
     if p in ("open", "close"):
         return articulate(args[0], p == "open", drawer_travel, offset)
     raise ValueError(f"the scripted policy cannot plan predicate {p!r} (subgoal {goal})")

@@ -498,12 +498,14 @@ import sys
 sys.path.insert(0, {tests!r})
 import test_recording as t
 env = t.InlineEnv()
-records = t.simulate(env, 12)
-recorder = t.EpisodeRecorder(t.RecorderConfig(directory={directory!r}, flush_every={flush_every}))
-recorder.on_episode_start(t.make_meta(), env)
-print(recorder.path, flush=True)
-for r in records[:{steps}]:
-    recorder.on_step(r)
+records = t.simulate(env, {steps})
+recorders = [t.EpisodeRecorder(directory={directory!r}, flush_every=f) for f in {flush_every}]
+for recorder in recorders:
+    recorder.on_episode_start(t.make_meta(), env)
+    print(recorder.path, flush=True)
+for r in records:
+    for recorder in recorders:
+        recorder.on_step(r)
 print("logged", flush=True)
 if sys.stdin.readline().strip() == "interrupt":  # else: wait to be killed
     raise KeyboardInterrupt
@@ -511,10 +513,10 @@ if sys.stdin.readline().strip() == "interrupt":  # else: wait to be killed
 
 
 @pytest.mark.parametrize(
-    ("ending", "flush_every", "expected"), [("kill", 1, 8), ("kill", 5, 5), ("interrupt", 100, 8)]
+    ("ending", "flush_every", "expected"), [("kill", (1, 5), (8, 5)), ("interrupt", (100,), (8,))]
 )
 def test_interrupted_process_leaves_a_readable_file(tmp_path, ending, flush_every, expected):
-    """kill -9 keeps every flushed step; Ctrl-C (KeyboardInterrupt) keeps every step."""
+    """After 8 steps, kill -9 keeps every flushed step; Ctrl-C (KeyboardInterrupt) keeps every step."""
     code = CHILD.format(
         tests=str(Path(__file__).parent), directory=str(tmp_path), flush_every=flush_every, steps=8
     )
@@ -526,20 +528,21 @@ def test_interrupted_process_leaves_a_readable_file(tmp_path, ending, flush_ever
         env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
     )
     try:
-        path = Path(child.stdout.readline().strip())
+        paths = [Path(child.stdout.readline().strip()) for _ in flush_every]
         assert child.stdout.readline().strip() == "logged"
         if ending == "kill":
             child.send_signal(signal.SIGKILL)
         else:
-            child.communicate("interrupt\n", timeout=30)
-        child.wait(timeout=30)
+            child.communicate("interrupt\n", timeout=60)
+        child.wait(timeout=60)
     finally:
         if child.poll() is None:
             child.kill()
-    rec = read_recording(path)
-    assert rec.outcome is None
-    np.testing.assert_array_equal(rec.steps, np.arange(expected))  # every flushed step, no more
-    assert len(rec.camera_images("front")) == expected
+    for path, n in zip(paths, expected, strict=True):
+        rec = read_recording(path)
+        assert rec.outcome is None
+        np.testing.assert_array_equal(rec.steps, np.arange(n))  # every flushed step, no more
+        assert len(rec.camera_images("front")) == n
 
 
 def test_file_cut_mid_message_reads_back_a_prefix(env, records, tmp_path):

@@ -724,6 +724,7 @@ def test_replay_builds_a_working_viewer_command(recorded, capsys):
     assert cli.main(["replay", str(path), "--dry-run"]) == 0
     cmd = capsys.readouterr().out.split()
     assert cmd == viewer_command(path) and cmd[-1] == str(path)
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
     version = subprocess.run([*cmd[:-1], "--version"], capture_output=True, text=True, timeout=60)
     assert version.returncode == 0 and "rerun" in version.stdout.lower()
 

@@ -35,10 +35,11 @@ class ReplayConfig:
 
 def viewer_command(path: Path) -> list[str]:
     """The viewer that ships with rerun-sdk: the `rerun` script next to this Python, else
-    `python -m rerun`."""
+    `python -m rerun`. Its gRPC server (for SDKs that stream to it) is bound to 127.0.0.1,
+    not to every interface as by default."""
     script = Path(sys.executable).with_name("rerun")
     launcher = [str(script)] if script.is_file() else [sys.executable, "-m", "rerun"]
-    return [*launcher, str(path)]
+    return [*launcher, "--bind", "127.0.0.1", str(path)]
 
 
 def _fmt(x: float) -> str:

@@ -88,7 +88,7 @@ def badges(record: StepRecord) -> list[tuple[str, str]]:
 
 
 def render_html(rows: list[Gauge], badge_list: list[tuple[str, str]], note: str = "") -> str:
-    parts = ['<div style="font-size:0.78em;line-height:1.3;padding:0 0.75em">']
+    parts = ['<div style="font-size:0.78em;line-height:1.3;padding:0 1em 0 0.75em">']
     if note:
         parts.append(f'<div style="color:#666">{html.escape(note)}</div>')
     for text, color in badge_list:
@@ -96,7 +96,9 @@ def render_html(rows: list[Gauge], badge_list: list[tuple[str, str]], note: str 
             f'<span style="display:inline-block;padding:1px 6px;margin:0 4px 4px 0;border-radius:8px;'
             f'background:{color};color:white">{html.escape(text)}</span>'
         )
-    parts.append('<table style="width:100%;border-collapse:collapse">')
+    # Fixed column widths: the side panel is narrow and the value column must never be clipped.
+    parts.append('<table style="width:100%;border-collapse:collapse;table-layout:fixed">')
+    parts.append('<col style="width:28%"><col style="width:38%"><col style="width:34%">')
     for g in rows:
         tick = ""
         if g.threshold is not None and math.isfinite(g.threshold) and g.high > g.low:
@@ -112,9 +114,10 @@ def render_html(rows: list[Gauge], badge_list: list[tuple[str, str]], note: str 
             f"{tick}</div>"
         )
         parts.append(
-            f'<tr><td style="white-space:nowrap;padding-right:6px">{html.escape(g.label)}</td>'
-            f'<td style="width:45%">{bar}</td>'
-            f'<td style="white-space:nowrap;text-align:right;padding-left:6px;font-family:monospace">'
+            f'<tr><td style="white-space:nowrap;overflow:hidden">{html.escape(g.label)}</td>'
+            f"<td>{bar}</td>"
+            f'<td style="white-space:nowrap;text-align:right;padding-right:2px;font-family:monospace;'
+            f'font-size:0.95em">'
             f"{html.escape(g.text)}</td></tr>"
         )
     parts.append("</table></div>")

@@ -289,3 +289,51 @@ def test_rerun_reproduces_the_same_trajectory(app):
     assert (first.outcome, first.steps) == (second.outcome, second.steps)
     # a changed setting can change the run; the recording of each episode is on disk
     assert app.recorder.path is None or app.recorder.path.exists()
+
+
+def test_memory_warm_up_is_saved_cleared_and_reloaded(app):
+    from sct_core.controller import task_key
+    from sct_core.memory import ExperienceMemory
+    from sct_core.runner import find_task
+
+    key = task_key(find_task(app.env, app.choice.task_id))
+    if app.needs_warm_up():
+        app.warm_up(2)
+    saved = ExperienceMemory.load(app.memory_path)  # the warm-up wrote the file
+    assert saved.num_images(key) == app.memory.num_images(key) > 0
+    assert f"`{key}`" in app.page.memory.summary.content
+    app.page.memory.buttons.value = "Clear"  # the button, through the worker
+    app.wait_idle()
+    assert app.memory.num_images(key) == 0 and app.controller.memory is app.memory
+    assert "0 success images" in app.page.memory.summary.content
+    app.reload_memory()
+    assert app.memory.num_images(key) == saved.num_images(key)
+
+
+def test_choosing_another_suite_and_task_rebuilds_what_depends_on_it(app):
+    model = app.env.model
+    app.page.episode.suite.value = "object"  # the dropdown, through the worker
+    app.wait_idle()
+    assert app.choice.suite == "object" and app.env.suite == "object"
+    assert app.view.scene._model is app.env.model is not model
+    assert len(app.page.episode.task.options) == len(app.env.tasks())
+    assert app.episode.task.suite == "object" and app.page.gauges.step.value == 0
+    last = app.page.episode.task.options[-1]
+    app.page.episode.task.value = last
+    app.wait_idle()
+    assert app.choice.task_id == int(last.split(":")[0])
+    app.choose(suite="spatial", task_id=0)
+    assert app.env.suite == "spatial"
+
+
+def test_app_config_rejects_bad_flags_with_a_clear_message():
+    from app.main import AppConfig
+
+    with pytest.raises(ValueError, match="suite must be one of spatial, object, goal, long"):
+        AppConfig(suite="libero_spatial")
+    with pytest.raises(ValueError, match="--policy remote needs --url"):
+        AppConfig(policy="remote")
+    with pytest.raises(ValueError, match="--policy openvla needs --checkpoint"):
+        AppConfig(policy="openvla")
+    with pytest.raises(ValueError, match="port must be in"):
+        AppConfig(port=70000)

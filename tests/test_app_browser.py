@@ -91,6 +91,8 @@ def test_page_steps_tunes_and_updates_the_camera(app):
         wait_for(lambda: len(session.episode.records) >= 60 or session.episode.done, timeout=90, what="play")
         session.pause()
         dismiss_notifications(page)
+        page.set_viewport_size({"width": 1600, "height": 1400})  # tall enough to show the plots
+        page.get_by_text("Scores and thresholds").wait_for(timeout=30_000)
         target = os.environ.get("VLA_SCT_SCREENSHOT")
         path = Path(target) if target else Path(session.memory_path).parent / "app.png"
         page.screenshot(path=str(path))

@@ -146,7 +146,7 @@ def simulate(env: InlineEnv, n: int, episode_id: str = "ep-unit") -> list[StepRe
                 eef_pos=eef,
                 eef_quat=d.xquat[m.body("eef").id].copy(),
                 bare_eef_pos=eef - offset,
-                gripper=0.5,
+                gripper=1.0 - 0.05 * i,
                 images={"front": image},
                 body_xpos=d.xpos.copy(),
                 body_xquat=d.xquat.copy(),
@@ -251,6 +251,7 @@ def expected_series(records: list[StepRecord]) -> dict[str, np.ndarray]:
             "status/perturbed": [float(r.perturbed) for r in records],
             "status/stop": [float(r.stop) for r in records],
             "status/goal_holds": [float(r.goal_holds) for r in records],
+            "status/gripper_opening": [r.gripper for r in records],
         }
     )
     return {k: np.asarray(v, dtype=float) for k, v in out.items()}

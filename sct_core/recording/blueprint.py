@@ -34,7 +34,7 @@ def default_blueprint(
         rrb.TimeSeriesView(origin=E.SCORES_QUALITY, name="quality vs threshold"),
         rrb.TimeSeriesView(origin=E.TERMINATION, name="termination: best score vs tau"),
         rrb.TimeSeriesView(origin=E.LWME, name="LWME n_eff, support"),
-        rrb.TimeSeriesView(origin=E.STATUS, name="gate / perturbed / stop / goal"),
+        rrb.TimeSeriesView(origin=E.STATUS, name="gate / perturbed / stop / goal, gripper opening"),
     )
     actions = rrb.Grid(
         *(rrb.TimeSeriesView(origin=entity, name=entity) for entity in E.ACTION_SERIES),

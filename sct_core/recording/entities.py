@@ -36,7 +36,13 @@ SERIES: dict[str, tuple[str, ...]] = {
     SCORES_QUALITY: ("quality", "threshold"),
     LWME: ("n_eff", "support"),
     TERMINATION: ("best_score", "tau"),
-    STATUS: ("gate_open", "perturbed", "stop", "goal_holds"),
+    STATUS: (
+        "gate_open",
+        "perturbed",
+        "stop",
+        "goal_holds",
+        "gripper_opening",
+    ),  # 0/1 flags; opening in [0, 1]
 }
 
 

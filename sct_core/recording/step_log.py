@@ -54,6 +54,7 @@ def step_scalars(record: StepRecord) -> dict[str, list[float]]:
         float(record.perturbed),
         float(record.stop),
         float(record.goal_holds),
+        float(record.gripper),
     ]
     return {k: [float(v) for v in vals] for k, vals in out.items()}
 

@@ -366,14 +366,14 @@ def test_textured_primitive_colour_is_the_mean_texture_colour():
 def test_capsule_batch_matches_mujoco_ends(env):
     """A capsule given by `fromto` in MuJoCo must span the same two points in Rerun (whose
     capsule starts at its translation and runs `length` along its local +Z)."""
-    from scipy.spatial.transform import Rotation
-
     m = env.model
     batch = primitive_batch(m, mujoco.mjtGeom.mjGEOM_CAPSULE, [m.geom("rail").id])
     start = batch.translations.as_arrow_array().to_pylist()[0]
     xyzw = batch.quaternions.as_arrow_array().to_pylist()[0]
     length = batch.lengths.as_arrow_array().to_pylist()[0]
-    end = np.asarray(start) + Rotation.from_quat(xyzw).apply([0, 0, length])
+    axis = np.zeros(3)
+    mujoco.mju_rotVecQuat(axis, np.array([0.0, 0.0, length]), np.roll(xyzw, 1))  # wxyz
+    end = np.asarray(start) + axis
     ends = sorted([tuple(np.round(start, 5)), tuple(np.round(end, 5))])
     assert ends == sorted([(-0.2, 0.25, 0.02), (0.2, 0.3, 0.05)])
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -196,8 +197,12 @@ def screenshot(rrd: Path, png: Path, wait_s: float = 45.0) -> None:
     grpc, web = free_port(), free_port()
     viewer = [str(Path(sys.executable).with_name("rerun")), str(rrd), "--web-viewer", "--bind", "127.0.0.1"]
     viewer += ["--port", str(grpc), "--web-viewer-port", str(web)]
-    server = subprocess.Popen(
-        viewer, env={**os.environ, "BROWSER": "true"}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    server = subprocess.Popen(  # own session: the `rerun` script runs the viewer binary as a child
+        viewer,
+        env={**os.environ, "BROWSER": "true"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
     )
     try:
         time.sleep(3)
@@ -216,7 +221,7 @@ def screenshot(rrd: Path, png: Path, wait_s: float = 45.0) -> None:
             page.screenshot(path=str(png))
             browser.close()
     finally:
-        server.terminate()
+        os.killpg(server.pid, signal.SIGTERM)  # the script and the viewer it started
         server.wait(timeout=30)
 
 

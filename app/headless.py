@@ -24,8 +24,11 @@ LOAD_TIMEOUT_MS = 90_000  # the GUI panel appears after 6-10 s on a loaded 2-cor
 
 
 @contextlib.contextmanager
-def open_page(url: str, width: int = 1600, height: int = 1000, executable: str = CHROMIUM) -> Iterator:
-    """Yield a Playwright page showing `url` once its canvas and GUI panel are there."""
+def open_page(
+    url: str, width: int = 1600, height: int = 1000, executable: str = CHROMIUM, ready: str | None = "Step"
+) -> Iterator:
+    """Yield a Playwright page showing `url` once its canvas and GUI panel are there (the panel
+    counts as there when the button named `ready` shows; None: do not wait for one)."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError as exc:  # the [test] extra
@@ -42,7 +45,8 @@ def open_page(url: str, width: int = 1600, height: int = 1000, executable: str =
             page = context.new_page()
             page.goto(url)
             page.wait_for_selector("canvas", timeout=LOAD_TIMEOUT_MS)
-            page.get_by_role("button", name="Step", exact=True).wait_for(timeout=LOAD_TIMEOUT_MS)
+            if ready is not None:
+                page.get_by_role("button", name=ready, exact=True).wait_for(timeout=LOAD_TIMEOUT_MS)
             yield page
         finally:
             context.close()

@@ -27,20 +27,27 @@ def _series(label: str, stroke: str, dash: tuple[float, ...] = ()) -> uplot.Seri
     return uplot.Series(**kw)
 
 
-def _clean(a: np.ndarray) -> np.ndarray:
-    # uPlot draws a gap for null; viser sends NaN as null.
-    return np.asarray(a, dtype=np.float64)
+def plot_data(x: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    """uPlot data with at least two x values: viser 1.1.1's chart, once given empty data, stays
+    blank through later updates, so short series are padded with NaN (drawn as nothing)."""
+    x = np.asarray(x, dtype=np.float64)
+    ys = tuple(np.asarray(y, dtype=np.float64) for y in ys)
+    if len(x) >= 2:
+        return (x, *ys)
+    start = float(x[0]) if len(x) else 0.0
+    pad = 2 - len(x)
+    return (np.array([start, start + 1.0]), *(np.r_[y, np.full(pad, np.nan)] for y in ys))
 
 
 class PlotsView:
     def __init__(self, server: viser.ViserServer):
         gui = server.gui
-        empty = np.zeros(0)
+        empty = np.zeros(0)  # padded to two points by plot_data
         score_series = (uplot.Series(label="step"),) + tuple(
             _series(name, color, dash) for name, (color, dash) in SCORE_STYLE.items()
         )
         self.scores = gui.add_uplot(
-            data=(empty,) * len(score_series),
+            data=plot_data(empty, *(empty,) * (len(score_series) - 1)),
             series=score_series,
             title="Scores and thresholds",
             scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(range=(0.0, 1.0))},
@@ -48,7 +55,7 @@ class PlotsView:
         )
         self.dimension = gui.add_dropdown("Action dimension", ACTION_NAMES, initial_value="dx")
         self.actions = gui.add_uplot(
-            data=(empty,) * 3,
+            data=plot_data(empty, empty, empty),
             series=(
                 uplot.Series(label="step"),
                 _series("original", "#7f7f7f", (6.0, 4.0)),
@@ -65,6 +72,6 @@ class PlotsView:
         self._history = history
         steps = np.asarray(history.steps, dtype=np.float64)
         series = history.score_series()
-        self.scores.data = (steps,) + tuple(_clean(series[name]) for name in SCORE_STYLE)
+        self.scores.data = plot_data(steps, *(series[name] for name in SCORE_STYLE))
         original, final = history.action_series(ACTION_NAMES.index(self.dimension.value))
-        self.actions.data = (steps, _clean(original), _clean(final))
+        self.actions.data = plot_data(steps, original, final)

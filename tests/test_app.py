@@ -16,6 +16,7 @@ import viser
 from app.gauges import BAD, GOOD, NEUTRAL, badges, gauge_rows, render_html
 from app.history import History
 from app.images import ImagesView, fit
+from app.plots import plot_data
 from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, segment_colors, segments
 from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
 from sct_core.trajectory import TrajectoryScores
@@ -144,6 +145,15 @@ def test_history_series_have_gaps_where_nothing_was_computed(model_data):
     np.testing.assert_allclose(final, [0.0, 0.2])
     with pytest.raises(ValueError, match="dim"):
         h.action_series(7)
+
+
+def test_plot_data_never_sends_fewer_than_two_points():
+    x, y = plot_data(np.zeros(0), np.zeros(0))
+    assert x.tolist() == [0.0, 1.0] and np.isnan(y).all()
+    x, y = plot_data(np.array([4.0]), np.array([0.5]))
+    assert x.tolist() == [4.0, 5.0] and y[0] == 0.5 and np.isnan(y[1])
+    x, y = plot_data(np.arange(3.0), np.ones(3))
+    assert len(x) == 3 and y.tolist() == [1.0, 1.0, 1.0]
 
 
 def test_fit_resizes_and_accepts_grayscale():

@@ -200,3 +200,15 @@ def test_teleport_fixed_body_moves_it():
     mujoco.mj_forward(e.model, e.data)
     np.testing.assert_allclose(e.box("zone").centre[:2], [0.0, 0.0], atol=1e-9)
     e.close()
+
+
+def test_dls_step_matches_closed_forms():
+    """DLS: J^T (J J^T + l^2 I)^-1 e equals (J^T J + l^2 I)^-1 J^T e, and solves J dq = e as l -> 0."""
+    from sct_core.envs.tabletop.robot import dls_step
+
+    rng = np.random.default_rng(1)
+    jac, err = rng.normal(size=(6, 7)), rng.normal(size=6)
+    lam = 0.3
+    ref = np.linalg.solve(jac.T @ jac + lam**2 * np.eye(7), jac.T @ err)
+    np.testing.assert_allclose(dls_step(jac, err, lam), ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(jac @ dls_step(jac, err, 1e-8), err, atol=1e-9)

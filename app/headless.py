@@ -20,7 +20,8 @@ ARGS = (
     "--disable-component-update",
     "--disable-sync",
 )
-LOAD_TIMEOUT_MS = 90_000  # the GUI panel appears after 6-10 s on a loaded 2-core machine
+# The GUI panel appears after 6-10 s on an idle 2-core machine; a busy one is several times slower.
+TIMEOUT_MS = 120_000
 
 
 @contextlib.contextmanager
@@ -43,10 +44,12 @@ def open_page(
         )
         try:
             page = context.new_page()
+            page.set_default_timeout(TIMEOUT_MS)
+            page.set_default_navigation_timeout(TIMEOUT_MS)
             page.goto(url)
-            page.wait_for_selector("canvas", timeout=LOAD_TIMEOUT_MS)
+            page.wait_for_selector("canvas", timeout=TIMEOUT_MS)
             if ready is not None:
-                page.get_by_role("button", name=ready, exact=True).wait_for(timeout=LOAD_TIMEOUT_MS)
+                page.get_by_role("button", name=ready, exact=True).wait_for(timeout=TIMEOUT_MS)
             yield page
         finally:
             context.close()

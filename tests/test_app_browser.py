@@ -26,6 +26,9 @@ from sct_core.config import TUNABLES  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
+# Software WebGL on two shared cores: a frame (and so a screenshot) can take tens of seconds.
+SLOW_MS = 120_000
+
 
 def wait_for(predicate, timeout: float = 20.0, what: str = "condition"):
     end = time.monotonic() + timeout
@@ -52,7 +55,7 @@ def app(tmp_path_factory):
 
 def canvas_variance(page) -> float:
     # A clipped page screenshot: no element-stability wait (the canvas redraws continuously).
-    png = page.screenshot(clip=page.locator("canvas").first.bounding_box())
+    png = page.screenshot(clip=page.locator("canvas").first.bounding_box(), timeout=SLOW_MS)
     return float(np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float).std())
 
 
@@ -60,29 +63,31 @@ def test_page_steps_tunes_and_updates_the_camera(app):
     session, url = app
     with open_page(url) as page:
         # the canvas draws the MuJoCo scene (not a blank clear colour)
-        wait_for(lambda: canvas_variance(page) > 5.0, timeout=60, what="the 3-D scene to draw")
+        wait_for(lambda: canvas_variance(page) > 5.0, timeout=180, what="the 3-D scene to draw")
 
         counter = page.get_by_label("Step", exact=True)
-        expect(counter).to_have_value("0")
+        expect(counter).to_have_value("0", timeout=SLOW_MS)
         camera = page.locator("img[src^='blob:']").first
         before = camera.get_attribute("src")
         page.get_by_role("button", name="Step", exact=True).click()
-        expect(counter).to_have_value("1", timeout=30_000)
+        expect(counter).to_have_value("1", timeout=SLOW_MS)
         assert len(session.episode.records) == 1
-        wait_for(lambda: camera.get_attribute("src") != before, what="a new camera image")
+        wait_for(lambda: camera.get_attribute("src") != before, timeout=120, what="a new camera image")
 
         # the τ slider: keyboard moves it one step; the value reaches the session and the controller
         page.get_by_role("tab", name="SCT knobs").click()
         tau = page.get_by_role("slider").nth(list(TUNABLES).index("tau"))
-        expect(tau).to_have_attribute("aria-valuenow", str(session.config.tau))
+        expect(tau).to_have_attribute("aria-valuenow", str(session.config.tau), timeout=SLOW_MS)
         old = session.config.tau
         tau.focus()
         tau.press("ArrowRight")
         step = TUNABLES["tau"].step
-        wait_for(lambda: abs(session.config.tau - (old + step)) < 1e-9, what="tau to reach Python")
+        wait_for(
+            lambda: abs(session.config.tau - (old + step)) < 1e-9, timeout=120, what="tau to reach Python"
+        )
         session.step()
         assert abs(session.controller.config.tau - (old + step)) < 1e-9
-        expect(counter).to_have_value("2", timeout=30_000)
+        expect(counter).to_have_value("2", timeout=SLOW_MS)
 
         # play on (from Python: cheaper than more clicks) so the screenshot shows paths and plots
         page.get_by_role("tab", name="Episode").click()
@@ -92,8 +97,8 @@ def test_page_steps_tunes_and_updates_the_camera(app):
         session.pause()
         dismiss_notifications(page)
         page.set_viewport_size({"width": 1600, "height": 1400})  # tall enough to show the plots
-        page.get_by_text("Scores and thresholds").wait_for(timeout=30_000)
+        page.get_by_text("Scores and thresholds").wait_for(timeout=SLOW_MS)
         target = os.environ.get("VLA_SCT_SCREENSHOT")
         path = Path(target) if target else Path(session.memory_path).parent / "app.png"
-        page.screenshot(path=str(path))
+        page.screenshot(path=str(path), timeout=SLOW_MS)
         assert path.stat().st_size > 10_000

@@ -122,7 +122,8 @@ def test_image_size_and_single_camera():
 
 
 def test_full_quality_renders_differently():
-    fast, full = TabletopEnv("goal", cameras=("agentview",)), TabletopEnv("goal", render_quality="full")
+    kw = dict(image_size=64, cameras=("agentview",))
+    fast, full = TabletopEnv("goal", **kw), TabletopEnv("goal", render_quality="full", **kw)
     a = fast.reset(0, 0).images["agentview"]
     b = full.reset(0, 0).images["agentview"]
     assert a.shape == b.shape and not np.array_equal(a, b)  # shadows / anti-aliasing

@@ -43,7 +43,12 @@ def _close_all() -> None:
 
 
 class TabletopEnv:
-    """One suite of the embedded benchmark (see the module docstring)."""
+    """One suite of the embedded benchmark (see the module docstring).
+
+    `cameras` picks what each observation renders (`()` renders nothing: for headless benchmarks of
+    privileged-state policies); `render(camera)` draws any camera on demand. `seed_offset` selects
+    another family of 50 init states per task.
+    """
 
     def __init__(
         self,

@@ -74,6 +74,22 @@ def slider_latency(session: Session, page, repeats: int) -> dict[str, list[float
         out["event"].append(arrived_wall - keydown)
         out["effect"].append(arrived_wall - keydown + effect - arrived)
         out["roundtrip"].append(arrived - t0)
+    # Our side alone: the slider's server-side callback (what a websocket update triggers) to the
+    # first StepRecord with the new value, same playing episode.
+    slider_handle = session.page.knobs.sliders["quality_threshold"]
+    out["server"] = []
+    for k in range(repeats):
+        if not session.playing:
+            session.play()
+        time.sleep(0.3)
+        new = round(slider_handle.value + (0.01 if k % 2 == 0 else -0.01), 2)
+        t0 = time.perf_counter()
+        slider_handle.value = new
+        while not (session.episode.records and session.episode.records[-1].quality_threshold == new):
+            if session.episode.done:
+                session.play()
+            time.sleep(0.001)
+        out["server"].append(time.perf_counter() - t0)
     session.pause()
     return out
 
@@ -121,6 +137,7 @@ def main() -> None:
         "event": "browser keydown -> session config",
         "effect": "browser keydown -> first StepRecord with it",
         "roundtrip": "Playwright press() -> session config",
+        "server": "server-side slider callback -> first StepRecord with it",
     }
     for key, name in names.items():
         print(f"| {name} | {statistics.median(latency[key]):.3f} | {max(latency[key]):.3f} |")

@@ -74,9 +74,16 @@ def gauge_rows(record: StepRecord, max_steps: int) -> list[Gauge]:
     return rows
 
 
-def badges(record: StepRecord) -> list[tuple[str, str]]:
-    """(text, colour) badges for the discrete state at this step."""
-    out = [("gate open" if record.gate_open else "gate closed", BAD if record.gate_open else GOOD)]
+def badges(record: StepRecord, gate_opened_at: int | None = None) -> list[tuple[str, str]]:
+    """(text, colour) badges for the discrete state at this step; `gate_opened_at` is the step the
+    gate first opened in this episode (it closes again after the grasp phase)."""
+    if record.gate_open:
+        gate = ("gate open", BAD)
+    elif gate_opened_at is not None:
+        gate = (f"gate closed (was open from step {gate_opened_at})", "#7f7f7f")
+    else:
+        gate = ("gate closed", GOOD)
+    out = [gate]
     if record.perturbed:
         out.append(("perturbed", "#ff7f0e"))
     if record.lwme is not None and not record.lwme.supported:
@@ -130,8 +137,8 @@ class GaugesView:
         # A plain field as well: the step counter tests and scripts read back.
         self.step = server.gui.add_number("Step", 0, step=1, disabled=True)
 
-    def update(self, record: StepRecord, max_steps: int) -> None:
-        self.html.content = render_html(gauge_rows(record, max_steps), badges(record))
+    def update(self, record: StepRecord, max_steps: int, gate_opened_at: int | None = None) -> None:
+        self.html.content = render_html(gauge_rows(record, max_steps), badges(record, gate_opened_at))
         self.step.value = record.step + 1
 
     def clear(self, note: str) -> None:

@@ -9,7 +9,9 @@ import os
 # user chose a backend. This must run before mujoco is first imported (by the imports below).
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import contextlib  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Literal  # noqa: E402
@@ -96,19 +98,28 @@ def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
     return session
 
 
+@contextlib.contextmanager
+def serve(cfg: AppConfig) -> Iterator[tuple[Session, str]]:
+    """Start the page on `cfg.host:cfg.port` (port 0: a free one); yield the session and the URL;
+    close both on exit. Used by `main`, the tests and the benchmark."""
+    server = viser.ViserServer(host=cfg.host, port=cfg.port, label="vla-sct", verbose=False)
+    try:
+        session = create_app(server, cfg)
+        try:
+            yield session, f"http://{cfg.host}:{server.get_port()}"
+        finally:
+            session.close()
+    finally:
+        server.stop()
+
+
 def main(argv: list[str], prog: str) -> int:
     cfg = tyro.cli(AppConfig, args=argv, prog=prog)
-    server = viser.ViserServer(host=cfg.host, port=cfg.port, label="vla-sct", verbose=False)
-    session = create_app(server, cfg)
-    if cfg.warmup_episodes > 0 and session.needs_warm_up():
-        session.request_warm_up()
-    print(f"vla-sct app: open http://{cfg.host}:{server.get_port()}  (Ctrl+C to quit)", flush=True)
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        session.close()
-        server.stop()
+    with serve(cfg) as (session, url):
+        if cfg.warmup_episodes > 0 and session.needs_warm_up():
+            session.request_warm_up()
+        print(f"vla-sct app: open {url}  (Ctrl+C to quit)", flush=True)
+        with contextlib.suppress(KeyboardInterrupt):
+            while True:
+                time.sleep(1.0)
     return 0

@@ -99,7 +99,7 @@ class AppView:
             self.scene.show_actions(
                 record.eef_pos, record.original_action, record.lwme.mean if record.lwme else None
             )
-            self.page.gauges.update(record, self.max_steps)
+            self.page.gauges.update(record, self.max_steps, self.history.gate_open_step)
             self.page.images.update(record.images, record.termination)
             if plots or self._last_draw - self._last_plot >= PLOT_INTERVAL_S:
                 self.page.plots.update(self.history)

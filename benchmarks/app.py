@@ -11,7 +11,6 @@ the session's config and (b) the first StepRecord that carries it (the effect), 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import statistics
 import sys
@@ -22,10 +21,8 @@ from pathlib import Path
 # This file is benchmarks/app.py: keep its folder off sys.path so `app` is the package, not us.
 sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-import viser  # noqa: E402
-
 from app.headless import open_page  # noqa: E402
-from app.main import AppConfig, create_app  # noqa: E402
+from app.main import AppConfig, serve  # noqa: E402
 from app.session import Session  # noqa: E402
 from sct_core.config import TUNABLES  # noqa: E402
 
@@ -100,28 +97,18 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         cfg = AppConfig(
-            port=0,
-            memory=Path(tmp) / "memory.npz",
-            record="all",
-            record_dir=Path(tmp) / "rec",
-            warmup_episodes=2,
+            port=0, memory=Path(tmp) / "memory.npz", record_dir=Path(tmp) / "rec", warmup_episodes=2
         )
-        session = create_app(server, cfg)
-        session.warm_up()
-        try:
+        with serve(cfg) as (session, url):
+            session.warm_up()
             rows = []
             steps, secs = play_for(session, args.seconds)
             rows.append(("no browser", steps, secs))
-            with open_page(f"http://127.0.0.1:{server.get_port()}") as page:
+            with open_page(url) as page:
                 steps, secs = play_for(session, args.seconds)
                 rows.append(("headless Chromium connected", steps, secs))
                 latency = slider_latency(session, page, args.repeats)
-        finally:
-            session.close()
-            with contextlib.suppress(Exception):
-                server.stop()
     print(
         f"\nembedded spatial task 0, scripted policy, all SCT modules, recording on, {os.cpu_count()} CPUs\n"
     )

@@ -127,6 +127,7 @@ def test_gauges_before_the_window_is_full_show_unknowns():
     assert rows["quality"].color == NEUTRAL and rows["S_max vs τ"].text == "— / —"
     text = [t for t, _ in badges(rec)]
     assert "gate closed" in text and "running" in text
+    assert badges(rec, gate_opened_at=23)[0][0] == "gate closed (was open from step 23)"
     html = render_html(gauge_rows(rec, 100), badges(rec), "a <b> note")
     assert "a &lt;b&gt; note" in html  # escaped
 
@@ -223,17 +224,12 @@ def test_images_composite_camera_and_top_matches(server):
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from app.main import AppConfig, create_app
+    from app.main import AppConfig, serve
 
     tmp = tmp_path_factory.mktemp("app")
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    cfg = AppConfig(
-        port=0, memory=tmp / "memory.npz", record="all", record_dir=tmp / "rec", warmup_episodes=2
-    )
-    session = create_app(server, cfg)
-    yield session
-    session.close()
-    server.stop()
+    cfg = AppConfig(port=0, memory=tmp / "memory.npz", record_dir=tmp / "rec", warmup_episodes=2)
+    with serve(cfg) as (session, _):
+        yield session
 
 
 def test_controls_exist_for_every_knob_and_action(app):

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import viser
 
 pytest.importorskip("playwright")
 if not Path("/usr/bin/chromium").exists():
@@ -21,7 +20,7 @@ from PIL import Image  # noqa: E402
 from playwright.sync_api import expect  # noqa: E402
 
 from app.headless import dismiss_notifications, open_page  # noqa: E402
-from app.main import AppConfig, create_app  # noqa: E402
+from app.main import AppConfig, serve  # noqa: E402
 from sct_core.config import TUNABLES  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -42,15 +41,10 @@ def wait_for(predicate, timeout: float = 20.0, what: str = "condition"):
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("app")
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    cfg = AppConfig(
-        port=0, memory=tmp / "memory.npz", record="all", record_dir=tmp / "rec", warmup_episodes=2
-    )
-    session = create_app(server, cfg)
-    session.warm_up()  # so the memory tiles have something to show
-    yield session, f"http://127.0.0.1:{server.get_port()}"
-    session.close()
-    server.stop()
+    cfg = AppConfig(port=0, memory=tmp / "memory.npz", record_dir=tmp / "rec", warmup_episodes=2)
+    with serve(cfg) as (session, url):
+        session.warm_up()  # so the memory tiles have something to show
+        yield session, url
 
 
 def canvas_variance(page) -> float:

@@ -50,8 +50,9 @@ class _Scene:
         self.task_id = task.task_id
         self.model: mujoco.MjModel = self.env.env.sim.model._model
         self.data: mujoco.MjData = self.env.env.sim.data._data
-        # the subgoals' names, and every movable object (a planner must see what is in the way)
-        names = [name for sg in task.subgoals for name in sg.args] + list(self.env.env.objects_dict)
+        # the subgoals' names, every movable object and every fixture (what may be in the way)
+        scene = self.env.env
+        names = [n for sg in task.subgoals for n in sg.args] + [*scene.objects_dict, *scene.fixtures_dict]
         self.state = PrivilegedState(self.model, dict(self.env.env.obj_body_id), names)
         self.cameras = cameras(self.model)
         robot = self.env.env.robots[0]

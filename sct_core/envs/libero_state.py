@@ -2,7 +2,7 @@
 (the contract of `sct_core.policies.scripted`, shared with the embedded env).
 
 For every name in the task's subgoals (a BDDL object, fixture or region site) and every movable
-object of the scene (the distractors too, so a planner can keep clear of them):
+object and fixture of the scene (the distractors too, so a planner can keep clear of them):
 `{name}_pos` (3,) centre of its world axis-aligned bounding box (collision geoms; the box itself for
 a region site), `{name}_half_size` (3,) that box's half extents, `{name}_quat` (4,) wxyz and
 `{name}_origin` (3,) the body origin or site centre, which is the point LIBERO's own predicates test

@@ -7,6 +7,12 @@ subgoal `("on"|"in", obj, target)` whose object is too wide along the finger axi
 object's reported centre to a point on its rim (between the fingers' reach) and the target's by the
 same vector. The plan then grasps the rim wall and, aligning the shifted points, still sets the
 object's real centre over the target's. Heights, sizes and every other key pass through unchanged.
+
+Two more LIBERO facts it accounts for: objects can start on something (a cabinet, a stove, a cookie
+box), so the plan's heights are measured from the surface under the object to pick, not from the
+table; and fixtures (the wooden cabinet) stand near the objects but are not in the plan, so the
+`approach` move first rises to carry height, crosses over at that height and only then lets the
+plan descend (the plan's straight diagonal approach otherwise drives the hand into the cabinet).
 """
 
 from __future__ import annotations
@@ -17,13 +23,17 @@ import numpy as np
 
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec
 from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
+from sct_core.policies.scripted_plans import LIFT
 from sct_core.rotations import quat_to_matrix
 
 GRIP_HALF_WIDTH = 0.036  # objects up to this half width (along the finger axis) fit the 8 cm grip
 RIM_INSET = 0.006  # grasp this far inside the outer edge: the middle of a bowl's wall
 FINGER_REACH = 0.045  # the outer finger's outer face from the grasp point with the gripper open
-FINGER_ROOM = 0.02  # room beside the outer finger that counts as enough
+# Far-rim grasps fail more often in practice (benchmarks/libero.py) and the hand is wider than its
+# fingers, so the rim nearer the robot is kept unless its outer finger would land inside something.
+FINGER_ROOM = 0.0
 PICK_PLACE = ("on", "in")
+CROSS_TOL = 0.03  # xy distance to the approach point below which the plan's own descent takes over
 
 
 def rim_shifts(task: TaskSpec, obs: Observation) -> dict[str, np.ndarray]:
@@ -65,8 +75,8 @@ def _box_distance(point: np.ndarray, centre: np.ndarray, half: np.ndarray) -> fl
 
 
 def _clearer_side(obs: Observation, obj: str, centre: np.ndarray, axis: np.ndarray, half: float) -> float:
-    """+1 or -1 along the finger axis: the rim whose outer finger has more room from the other
-    objects in `obs.privileged` (ties: the rim nearer the hand)."""
+    """+1 or -1 along the finger axis: the rim nearer the hand, unless its outer finger would land
+    inside another object's box in `obs.privileged` and the far rim's would not."""
     others = [
         key[: -len("_half_size")]
         for key in obs.privileged
@@ -84,7 +94,7 @@ def _clearer_side(obs: Observation, obj: str, centre: np.ndarray, axis: np.ndarr
             ),
             default=np.inf,
         )
-    return near if room[near] >= min(room[-near], FINGER_ROOM) else -near
+    return near if room[near] > FINGER_ROOM or room[-near] <= FINGER_ROOM else -near
 
 
 def shift_privileged(
@@ -113,6 +123,7 @@ class LiberoScriptedPolicy(ScriptedPolicy):
         super().__init__(action_spec, config)
         self._shifts: dict[str, np.ndarray] | None = None
         self._table_z: float | None = None
+        self._safe_z = 0.0
 
     def reset(self, task: TaskSpec, seed: int) -> None:
         super().reset(task, seed)
@@ -124,4 +135,21 @@ class LiberoScriptedPolicy(ScriptedPolicy):
         if self._shifts is None:
             self._shifts = rim_shifts(self._task, obs)
             self._table_z = start_surface(self._task, obs)
-        return super().act(shift_privileged(obs, self._shifts, self._table_z))
+            self._safe_z = max(self._table_z + LIFT, float(obs.eef_pos[2]))
+        seen = shift_privileged(obs, self._shifts, self._table_z)
+        action = super().act(seen)
+        move = self._moves[0] if self._moves else None  # the move this action came from
+        if move is not None and move.name == "approach":
+            action = self._cross_high(seen, move.target(seen), action)
+        return action
+
+    def _cross_high(self, obs: Observation, target: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Rise to the safe height first, cross at it, and leave the last part to the plan."""
+        if np.linalg.norm(target[:2] - obs.eef_pos[:2]) < CROSS_TOL:
+            return action
+        rise = max(self._safe_z, float(target[2])) - float(obs.eef_pos[2])
+        out = action.copy()
+        out[2] = np.clip(self.config.gain * rise / self.spec.pos_scale, -1.0, 1.0)
+        if rise > CROSS_TOL:
+            out[:2] = 0.0  # straight up before moving across
+        return out

@@ -72,6 +72,7 @@ def load_tasks(suite: str) -> tuple[list[TaskSpec], object]:
     name = canonical_suite(suite)
     benchmark, _ = import_libero()
     from libero.libero.envs.bddl_utils import robosuite_parse_problem
+
     bench = benchmark.get_benchmark_dict()[name]()
     specs = []
     for i in range(bench.n_tasks):

@@ -81,9 +81,11 @@ class SceneView:
 
     # -- model ----------------------------------------------------------------------------------
 
-    def ensure_model(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+    def ensure_model(self, model: mujoco.MjModel, data: mujoco.MjData, robosuite: bool = False) -> bool:
         """Build the mjviser scene for `model` unless it is already drawn; True when (re)built.
-        `data` (forwarded) places the initial viewer camera."""
+        `data` (forwarded) places the initial viewer camera. `robosuite` (LIBERO scenes): hide
+        geom group 0 (robosuite's collision geoms, drawn over the visual meshes of group 1) and
+        the site markers."""
         if model is self._model:
             return False
         self.server.scene.reset()
@@ -91,6 +93,12 @@ class SceneView:
         self.mujoco = ViserMujocoScene(self.server, model, num_envs=1)
         # Our overlays are in world coordinates: the scene must not follow a robot link.
         self.mujoco.camera_tracking_enabled = False
+        if robosuite:
+            self.mujoco.geom_groups_visible[0] = False
+            self.mujoco.site_groups_visible[:] = [False] * len(self.mujoco.site_groups_visible)
+            # mjviser 0.0.14 offers no public way to apply these short of rebuilding every handle
+            # (seconds for a LIBERO scene); this is what its own group checkboxes call.
+            self.mujoco._sync_visibilities()
         self._model = model
         # Bodies driven by mocap are drawn from mocap arrays, ordered by mocap id.
         ids = np.flatnonzero(model.body_mocapid >= 0)

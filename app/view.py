@@ -65,7 +65,7 @@ class AppView:
         self.history = History()
         self.last_result = None
         self._pending = None
-        if not self.scene.ensure_model(env.model, env.data):
+        if not self.scene.ensure_model(env.model, env.data, robosuite=meta.env == "libero"):
             self.scene.clear_overlays()
         self.headline = f"{meta.suite} task {meta.task.task_id} · init {meta.init_state} · seed {meta.seed}"
         self.page.title.content = (

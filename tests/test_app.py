@@ -196,8 +196,9 @@ def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     view.show_actions(path[-1], np.zeros(7), None)
     assert not view.arrows.visible
     view.update_bodies(d.xpos, d.xquat)  # from record arrays, mocap body included
-    # a different model (another suite) rebuilds the scene
-    assert view.ensure_model(mujoco.MjModel.from_xml_string(XML), d)
+    # a different model (another suite) rebuilds the scene; robosuite's collision group is hidden
+    assert view.ensure_model(mujoco.MjModel.from_xml_string(XML), d, robosuite=True)
+    assert not view.mujoco.geom_groups_visible[0] and view.mujoco.geom_groups_visible[1]
 
 
 def test_images_composite_camera_and_top_matches(server):

@@ -103,7 +103,6 @@ class Session:
         self.episode: Episode | None = None
         self.memory = ExperienceMemory()
         self.memory_path = Path()
-        self.results: list[EpisodeResult] = []
         self.playing = False
         self.speed = 20.0  # steps per second; 0 = as fast as possible
         self.steps_run = 0
@@ -370,7 +369,6 @@ class Session:
     def _finish(self) -> None:
         self.playing = False
         result = self.episode.result
-        self.results.append(result)
         if self.options.learn_online and result.outcome == "success":
             self.memory.merge(self.episode.memory_delta())
             self.memory.save(self.memory_path)

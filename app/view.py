@@ -51,8 +51,6 @@ class AppView:
         self.meta: EpisodeMeta | None = None
         self.max_steps = 1
         self.headline = "no episode yet"
-        self.last_result: EpisodeResult | None = None
-        self.frames_drawn = 0
         self._pending: StepRecord | None = None
         self._last_draw = 0.0
         self._last_plot = 0.0
@@ -63,7 +61,6 @@ class AppView:
         self.meta = meta
         self.max_steps = int(meta.task.max_steps)
         self.history = History()
-        self.last_result = None
         self._pending = None
         if not self.scene.ensure_model(env.model, env.data, robosuite=meta.env == "libero"):
             self.scene.clear_overlays()
@@ -104,10 +101,8 @@ class AppView:
             if plots or self._last_draw - self._last_plot >= PLOT_INTERVAL_S:
                 self.page.plots.update(self.history)
                 self._last_plot = self._last_draw
-        self.frames_drawn += 1
 
     def on_episode_end(self, result: EpisodeResult) -> None:
-        self.last_result = result
         self.flush(plots=True)
         self.page.outcome.content = outcome_line(result)
 

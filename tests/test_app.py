@@ -344,3 +344,30 @@ def test_app_config_rejects_bad_flags_with_a_clear_message():
         AppConfig(policy="openvla")
     with pytest.raises(ValueError, match="port must be in"):
         AppConfig(port=70000)
+
+
+def test_learn_online_adds_a_successful_episode_to_the_saved_memory(app):
+    import dataclasses
+
+    from sct_core.controller import task_key
+    from sct_core.memory import ExperienceMemory
+    from sct_core.policies.factory import make_policy
+    from sct_core.runner import find_task
+
+    key = task_key(find_task(app.env, app.choice.task_id))
+    policy, options, config = app.policy, app.options, app.config
+    # the clean expert without SCT succeeds reliably (an SCT stop could end it early)
+    app.policy = make_policy("scripted", app.env.action_spec, preset="expert")
+    app.options = dataclasses.replace(options, learn_online=True)
+    app.set_param("module_ab", False)
+    app.set_param("module_c", False)
+    try:
+        before = app.memory.num_images(key)
+        app.choose(init_state=2)
+        result = app.run_to_end()
+        assert result.outcome == "success"
+        assert app.memory.num_images(key) == before + 1
+        assert ExperienceMemory.load(app.memory_path).num_images(key) == before + 1
+        assert "learned from this success" in app.page.memory.summary.content
+    finally:
+        app.policy, app.options, app.config = policy, options, config

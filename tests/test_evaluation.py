@@ -28,7 +28,7 @@ from sct_core.memory import ExperienceMemory
 # the memory merges between rounds matter, a step cap to keep episodes short.
 SMALL = [
     "--suite", "spatial", "--tasks", "0", "--episodes-per-task", "3", "--warmup-episodes", "1",
-    "--round-size", "2", "--max-steps", "90", "--image-size", "64", "--record", "none",
+    "--round-size", "2", "--max-steps", "60", "--image-size", "64", "--record", "none",
 ]  # fmt: skip
 VOLATILE = ("wall_time_s",)
 
@@ -68,6 +68,15 @@ def test_reference_run_outputs(reference):
     md = (reference / "results.md").read_text()
     assert "vla-sct eval" in md and "| spatial | baseline | no | no | 3 |" in md
     assert ExperienceMemory.load(reference / "m.npz").tasks() == ["spatial/0"]  # warm-up/online successes
+
+
+def test_resume_with_other_settings_is_refused(reference, capsys):
+    argv = [*SMALL, "--modules", "ablation", "--out", str(reference)]
+    argv[argv.index("--episodes-per-task") + 1] = "2"
+    assert eval_main([*argv, "--sct.tau", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "holds a run with other settings (episodes_per_task, rows)" in err
+    assert len(ResultsStore(reference).read_episodes()) == 13  # untouched
 
 
 @pytest.mark.slow

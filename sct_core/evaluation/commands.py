@@ -198,6 +198,16 @@ def _copy(memory: ExperienceMemory) -> ExperienceMemory:
     return out
 
 
+# Fields that only change how fast or where results are produced, not what they are.
+_NOT_DEFINING = ("workers", "backend", "ray_address", "out", "record", "record_dir", "save_memory", "sct")
+
+
+def _settings(cfg: EvalConfig, rows: list[tuple[str, SCTConfig, dict]]) -> dict:
+    own = {k: v for k, v in vars(cfg).items() if k not in _NOT_DEFINING}
+    own = {k: (str(v) if isinstance(v, Path) else v) for k, v in own.items()}
+    return {**own, "rows": [[name, config_to_dict(sct), extra] for name, sct, extra in rows]}
+
+
 def run_rows(cfg: EvalConfig, rows: list[tuple[str, SCTConfig, dict]]) -> tuple[list[dict], list[str]]:
     """Warm-up, then every row from the warm-up memory; returns the evaluated episodes' JSONL lines
     (latest per episode) and the error messages."""
@@ -209,6 +219,7 @@ def run_rows(cfg: EvalConfig, rows: list[tuple[str, SCTConfig, dict]]) -> tuple[
         (name, _jobs(cfg, name, sct, cfg.protocol, _eval_inits(cfg), cfg.record), extra)
         for name, sct, extra in rows
     ]
+    store.check_settings(_settings(cfg, rows))  # after the job lists: bad arguments leave no trace
     total = len(warm) + sum(len(j) for _, j, _ in row_jobs)
     backend = make_backend(cfg.backend, cfg.workers, cfg.ray_address)
     bar = tqdm(total=total, desc="episodes", unit="ep", dynamic_ncols=True)

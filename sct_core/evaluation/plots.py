@@ -1,4 +1,4 @@
-"""The sensitivity plot (paper Fig. 3): gate activation rate and success rate against a config value."""
+"""The sensitivity plot (paper Fig. 3): gate activation, self-stop and success rates against a value."""
 
 from __future__ import annotations
 
@@ -6,12 +6,13 @@ import os
 import tempfile
 from pathlib import Path
 
+from sct_core.evaluation.results import publish
 from sct_core.evaluation.tables import RowStats
 
 
 def sweep_plot(param: str, values: list[float], stats: list[RowStats], path: Path, title: str = "") -> Path:
-    """Write a PNG with success % (95 % Wilson bars) and activation % per value; `stats` are the
-    pooled ("average") rows, one per value, in the order of `values`."""
+    """Write a PNG with success % (95 % Wilson bars), gate activation % and self-stop % per value;
+    `stats` are the pooled ("average") rows, one per value, in the order of `values`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -26,9 +27,10 @@ def sweep_plot(param: str, values: list[float], stats: list[RowStats], path: Pat
     ]
     fig, ax = plt.subplots(figsize=(5.2, 3.4), dpi=120)
     ax.errorbar(values, success, yerr=err, marker="o", capsize=3, label="success rate (95% CI)")
-    ax.plot(
-        values, [100 * s.gate_rate for s in stats], marker="s", linestyle="--", label="gate activation rate"
-    )
+    gate = [100 * s.gate_rate for s in stats]
+    ax.plot(values, gate, marker="s", linestyle="--", label="gate activation rate")
+    stops = [100 * s.self_stops / s.n if s.n else float("nan") for s in stats]
+    ax.plot(values, stops, marker="^", linestyle=":", label="self-stop rate")
     ax.set_xlabel(param)
     ax.set_ylabel("%")
     ax.set_ylim(-2, 102)
@@ -43,7 +45,7 @@ def sweep_plot(param: str, values: list[float], stats: list[RowStats], path: Pat
     os.close(fd)
     try:
         fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         plt.close(fig)
         Path(tmp).unlink(missing_ok=True)

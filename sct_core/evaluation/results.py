@@ -1,5 +1,6 @@
 """Evaluation files in an output folder, written so an interrupted run resumes without loss.
 
+    OUT/run.json                the settings that define the results (a resume must match them)
     OUT/episodes.jsonl          one JSON line per finished episode, appended (and fsynced) as it ends
     OUT/pending/<id>.npz        the memory delta of a finished episode whose round is not merged yet
     OUT/memory/<row>.json       {"rounds_done": r, "file": ...}: the row's memory after round r
@@ -23,6 +24,18 @@ from sct_core.memory import ExperienceMemory
 from sct_core.records import EpisodeResult
 
 
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def publish(tmp: str | Path, path: Path) -> None:
+    """Give a finished temp file normal permissions (mkstemp makes it 0600) and move it in place."""
+    os.chmod(tmp, _umask_mode())
+    os.replace(tmp, path)
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Write `text` to `path` through a temp file in the same folder and `os.replace`."""
     path = Path(path)
@@ -33,7 +46,7 @@ def atomic_write_text(path: Path, text: str) -> None:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -52,6 +65,22 @@ class ResultsStore:
         self.jsonl = self.out / "episodes.jsonl"
         self.pending = self.out / "pending"
         self.memdir = self.out / "memory"
+
+    def check_settings(self, settings: dict) -> None:
+        """Record the run's defining settings, or refuse to resume a run made with other ones
+        (its finished episodes would be mixed into results they do not belong to)."""
+        path = self.out / "run.json"
+        new = json.loads(json.dumps(settings))  # the JSON view, as stored
+        if path.exists():
+            old = json.loads(path.read_text())
+            changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+            if changed:
+                raise ValueError(
+                    f"{self.out} holds a run with other settings ({', '.join(changed)}); "
+                    "resume with the same arguments or choose another --out"
+                )
+            return
+        atomic_write_text(path, json.dumps(new, indent=2, sort_keys=True))
 
     # -- episodes ------------------------------------------------------------------------------
     def read_episodes(self) -> list[dict]:

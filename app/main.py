@@ -50,6 +50,8 @@ class AppConfig:
     """Local OpenVLA checkpoint folder for --policy openvla."""
     unnorm_key: str | None = None
     """OpenVLA action un-normalisation key (e.g. libero_spatial) for openvla / remote."""
+    center_crop: bool = False
+    """OpenVLA's 0.9-area centre crop (LIBERO fine-tunes were trained with crop augmentation)."""
     host: str = "127.0.0.1"
     """Interface to serve the page on (127.0.0.1: this machine only)."""
     port: int = 8080
@@ -70,6 +72,11 @@ class AppConfig:
     """Initial SCT settings (the sliders start here)."""
 
     def __post_init__(self) -> None:
+        if self.env == "libero":
+            from sct_core.envs.libero_tasks import SUITE_ALIASES
+
+            # Accept the short names (spatial, object, goal, long) for LIBERO too.
+            object.__setattr__(self, "suite", SUITE_ALIASES.get(self.suite, self.suite))
         suites = suites_for(self.env)
         if self.suite not in suites:
             raise ValueError(
@@ -87,6 +94,8 @@ def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
     """Build page, view and session on `server` and open the first episode (paused)."""
     sct = with_modules(cfg.sct, cfg.modules)
     policy_kwargs = {"url": cfg.url, "checkpoint_dir": cfg.checkpoint, "unnorm_key": cfg.unnorm_key}
+    if cfg.policy != "scripted":
+        policy_kwargs["center_crop"] = cfg.center_crop
     options = SessionOptions(
         cfg.env, cfg.policy, policy_kwargs, cfg.memory, cfg.warmup_episodes, cfg.learn_online
     )

@@ -124,7 +124,9 @@ class Session:
             if self.env is not None:
                 self.env.close()
             self.env = build_env(self.options.env_name, self.choice.suite)
-            self.policy = build_policy(self.options.policy, self.env, **self.options.policy_kwargs)
+            self.policy = build_policy(
+                self.options.policy, self.env, self.options.env_name, **self.options.policy_kwargs
+            )
             self.memory_path = self.options.memory_path or default_memory_path(
                 self.options.env_name, self.choice.suite
             )

@@ -41,10 +41,10 @@ def build_env(env_name: str, suite: str) -> Env:
     return make_env(env_name, suite, **kwargs)
 
 
-def build_policy(name: str, env: Env, **kwargs) -> Policy:
+def build_policy(name: str, env: Env, env_name: str = "embedded", **kwargs) -> Policy:
     """`--policy scripted|openvla|remote` through the shared factory; None-valued options are
     dropped there, so every flag can be passed unconditionally."""
-    return make_policy(name, env.action_spec, **kwargs)
+    return make_policy(name, env.action_spec, env=env_name, **kwargs)
 
 
 def build_controller(cfg: SCTConfig, memory: ExperienceMemory, env: Env, policy: Policy) -> SCTController:

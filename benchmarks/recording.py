@@ -29,16 +29,13 @@ from rerun.chunk import RrdReader
 from rich.console import Console
 from rich.table import Table
 
-# benchmarks/libero.py (another benchmark) would shadow the `libero` package for --libero-scene
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-
-from sct_core.config import SCTConfig  # noqa: E402
-from sct_core.controller import SCTController  # noqa: E402
-from sct_core.envs.base import TaskSpec, make_env  # noqa: E402
-from sct_core.features import features_for  # noqa: E402
-from sct_core.memory import ExperienceMemory  # noqa: E402
-from sct_core.recording import EpisodeRecorder, RecorderConfig, read_recording  # noqa: E402
-from sct_core.runner import Episode  # noqa: E402
+from sct_core.config import SCTConfig
+from sct_core.controller import SCTController
+from sct_core.envs.base import TaskSpec, make_env
+from sct_core.features import features_for
+from sct_core.memory import ExperienceMemory
+from sct_core.recording import EpisodeRecorder, RecorderConfig, read_recording
+from sct_core.runner import Episode
 
 
 class SweepPolicy:

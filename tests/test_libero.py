@@ -274,7 +274,7 @@ def test_plan_heights_start_from_the_surface_under_the_object():
 @pytest.mark.slow
 def test_stand_in_solves_a_spatial_task():
     """The expert stand-in puts the bowl on the plate on stored init states 0 and 1 of task 0
-    (benchmarks/libero.py reports the rate over all tasks and more init states)."""
+    (benchmarks/libero_env.py reports the rate over all tasks and more init states)."""
     env = make_env("libero", "spatial", cameras=())  # state only: the policy reads privileged keys
     policy = LiberoScriptedPolicy(env.action_spec, ScriptedPolicyConfig.expert())
     spec = env.tasks()[TASK]

@@ -1,6 +1,7 @@
 """`make_policy(name, action_spec, **kw)`: one place that turns a `--policy` choice into a `Policy`.
 
-- `scripted`: the privileged stand-in; `preset="default"|"expert"` or `config=ScriptedPolicyConfig`.
+- `scripted`: the privileged stand-in; `preset="default"|"expert"` or `config=ScriptedPolicyConfig`;
+  with `env="libero"` its LIBERO variant (rim grasps, heights from the surface under the object).
 - `openvla`: a local checkpoint (`checkpoint_dir`, `unnorm_key`, `device`, `dtype`, `center_crop`,
   `camera`), see `sct_core.policies.openvla`.
 - `remote`: a server speaking OpenVLA's `POST /act` (`url`, `unnorm_key`, `timeout_s`, `retries`,
@@ -61,10 +62,14 @@ def _accepted(name: str, kwargs: dict, accepted: set[str], required: tuple[str, 
     return kw
 
 
-def make_policy(name: str, action_spec: ActionSpec, **kwargs) -> Policy:
-    """Build the policy called `name` (one of `POLICY_NAMES`) for an env with `action_spec`."""
+def make_policy(name: str, action_spec: ActionSpec, env: str = "embedded", **kwargs) -> Policy:
+    """Build the policy called `name` (one of `POLICY_NAMES`) for the env `env` ("embedded" or
+    "libero") with `action_spec`."""
     if name == "scripted":
         from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
+
+        if env == "libero":
+            from sct_core.policies.scripted_libero import LiberoScriptedPolicy as ScriptedPolicy
 
         kw = _accepted(name, kwargs, {"preset", "config"})
         config = kw.get("config")

@@ -29,7 +29,7 @@ from sct_core.rotations import quat_to_matrix
 GRIP_HALF_WIDTH = 0.036  # objects up to this half width (along the finger axis) fit the 8 cm grip
 RIM_INSET = 0.006  # grasp this far inside the outer edge: the middle of a bowl's wall
 FINGER_REACH = 0.045  # the outer finger's outer face from the grasp point with the gripper open
-# Far-rim grasps fail more often in practice (benchmarks/libero.py) and the hand is wider than its
+# Far-rim grasps fail more often in practice (benchmarks/libero_env.py) and the hand is wider than its
 # fingers, so the rim nearer the robot is kept unless its outer finger would land inside something.
 FINGER_ROOM = 0.0
 PICK_PLACE = ("on", "in")

@@ -1,8 +1,8 @@
 """LIBERO adapter benchmark: env creation, reset, steps/s per camera setting, and the scripted
 stand-in's success per task (first-success protocol, the suite's step limit).
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/libero.py --suite spatial --init-states 5
-    MUJOCO_GL=egl .venv/bin/python benchmarks/libero.py --suite object --tasks 0 1 --skip-speed
+    MUJOCO_GL=egl .venv/bin/python benchmarks/libero_env.py --suite spatial --init-states 5
+    MUJOCO_GL=egl .venv/bin/python benchmarks/libero_env.py --suite object --tasks 0 1 --skip-speed
 
 Prints markdown tables (the numbers in docs/libero.md come from here) and, with --frame, saves one
 agentview frame of the suite's first task.

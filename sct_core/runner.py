@@ -19,6 +19,7 @@ and one success image: the termination camera's frame at that first goal-holding
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import time
 import traceback
@@ -176,6 +177,14 @@ class Episode:
         self._maybe_finish(decision, goal)
         return record
 
+    def run(self) -> EpisodeResult:
+        """`start()`, then `step()` until done; returns the result (never raises for a failing
+        policy, env or observer: see the module docstring)."""
+        if self.start() is not None:
+            while not self.done:
+                self.step()
+        return self.result
+
     def memory_delta(self) -> ExperienceMemory:
         """What this finished episode adds to the experience memory (empty unless it succeeded)."""
         delta = ExperienceMemory()
@@ -278,9 +287,7 @@ class Episode:
 
 
 def _with_error(result: EpisodeResult, message: str) -> EpisodeResult:
-    from dataclasses import replace
-
-    return replace(result, outcome="error", error=message)
+    return dataclasses.replace(result, outcome="error", error=message)
 
 
 def _describe(exc: BaseException, stage: str) -> str:
@@ -289,38 +296,12 @@ def _describe(exc: BaseException, stage: str) -> str:
     return f"{stage}: {type(exc).__name__}: {exc}{loc}"
 
 
-def run_episode(
-    env: Env,
-    policy: Policy,
-    controller: SCTController,
-    task_id: int,
-    init_state: int,
-    seed: int,
-    protocol: str = "first-success",
-    observers: Sequence[EpisodeObserver] = (),
-    **kwargs,
-) -> EpisodeResult:
-    """Run one episode to the end and return its result (`run_episode_delta` also gives its memory
-    delta)."""
-    return run_episode_delta(
-        env, policy, controller, task_id, init_state, seed, protocol, observers, **kwargs
-    )[0]
+def run_episode(*args, **kwargs) -> EpisodeResult:
+    """Run one episode to the end (arguments as `Episode`) and return its result."""
+    return run_episode_delta(*args, **kwargs)[0]
 
 
-def run_episode_delta(
-    env: Env,
-    policy: Policy,
-    controller: SCTController,
-    task_id: int,
-    init_state: int,
-    seed: int,
-    protocol: str = "first-success",
-    observers: Sequence[EpisodeObserver] = (),
-    **kwargs,
-) -> tuple[EpisodeResult, ExperienceMemory]:
-    """Run one episode to the end; returns its result and its memory delta (see `memory_delta`)."""
-    episode = Episode(env, policy, controller, task_id, init_state, seed, protocol, observers, **kwargs)
-    if episode.start() is not None:
-        while not episode.done:
-            episode.step()
-    return episode.result, episode.memory_delta()
+def run_episode_delta(*args, **kwargs) -> tuple[EpisodeResult, ExperienceMemory]:
+    """Run one episode to the end (arguments as `Episode`); returns its result and its memory delta."""
+    episode = Episode(*args, **kwargs)
+    return episode.run(), episode.memory_delta()

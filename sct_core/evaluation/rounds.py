@@ -112,10 +112,7 @@ def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, E
         )
     except Exception as exc:  # noqa: BLE001 - a broken set-up is one failed episode, not a dead run
         return _setup_error(job, f"setup: {type(exc).__name__}: {exc}"), ExperienceMemory()
-    if episode.start() is not None:
-        while not episode.done:
-            episode.step()
-    return episode.result, episode.memory_delta()
+    return episode.run(), episode.memory_delta()
 
 
 def _setup_error(job: EpisodeJob, message: str) -> EpisodeResult:

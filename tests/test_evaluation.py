@@ -209,3 +209,21 @@ def test_aggregate_counts_and_speedups():
     assert "| VLA-SCT (A+B+C) | 50.0 / 2.00x |" in t1
     detail = detail_table(list(stats.values()))
     assert "| goal | VLA-SCT (A+B+C) | yes | yes | 2 | 50.0 [9.5, 90.5] |" in detail
+
+
+def test_frozen_memory_is_not_updated_and_loads_back(tmp_path):
+    """--frozen-memory: the rows use only the warm-up memory; --memory loads a saved one."""
+    first = tmp_path / "first"
+    argv = [*SMALL, "--modules", "c", "--episodes-per-task", "2", "--frozen-memory"]
+    assert eval_main([*argv, "--out", str(first), "--save-memory", str(tmp_path / "m.npz")]) == 0
+    warm = ExperienceMemory.load(next((first / "memory").glob("warmup-r*.npz")))
+    saved = ExperienceMemory.load(tmp_path / "m.npz")
+    assert saved == warm and saved.tasks() == ["spatial/0"]  # the warm-up episode succeeded
+    again = [*argv, "--warmup-episodes", "0", "--memory", str(tmp_path / "m.npz")]
+    assert (
+        eval_main([*again, "--out", str(tmp_path / "second"), "--save-memory", str(tmp_path / "m2.npz")]) == 0
+    )
+    assert ExperienceMemory.load(tmp_path / "m2.npz") == saved
+    # same memory, same episodes: the same outcomes as the first run
+    strip = lambda d: {k[1]: (e["outcome"], e["steps"]) for k, e in d.items() if k[0] == "c"}  # noqa: E731
+    assert strip(episodes(tmp_path / "second")) == strip(episodes(first))

@@ -12,13 +12,13 @@ same folder, then `os.replace`), so a crash mid-write never leaves a half-writte
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from sct_core.atomic import atomic_file
 from sct_core.validation import as_array, check_positive_int
 
 FORMAT_VERSION = 1
@@ -181,17 +181,8 @@ class ExperienceMemory:
             arrays[f"features_{i}"] = e.features if e.features is not None else np.zeros((0, 0))
             arrays[f"actions_{i}"] = e.actions if e.actions is not None else np.zeros((0, 0))
             arrays[f"images_{i}"] = self.success_images(t)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_file(path, "wb") as f:
+            np.savez(f, **arrays)
         return path
 
     @classmethod

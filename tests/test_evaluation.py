@@ -227,3 +227,16 @@ def test_frozen_memory_is_not_updated_and_loads_back(tmp_path):
     # same memory, same episodes: the same outcomes as the first run
     strip = lambda d: {k[1]: (e["outcome"], e["steps"]) for k, e in d.items() if k[0] == "c"}  # noqa: E731
     assert strip(episodes(tmp_path / "second")) == strip(episodes(first))
+
+
+def test_policy_args_reach_the_policy(tmp_path):
+    """`--policy-args name=value` pairs are passed to the policy factory (expert: every episode
+    succeeds where the default knobs would not be guaranteed to)."""
+    out = tmp_path / "o"
+    argv = [*SMALL, "--max-steps", "220", "--warmup-episodes", "0", "--modules", "none"]
+    assert eval_main([*argv, "--policy-args", "preset=expert", "--out", str(out)]) == 0
+    eps = episodes(out).values()
+    assert len(eps) == 3 and all(e["outcome"] == "success" for e in eps)
+    bad = tmp_path / "bad"
+    assert eval_main([*argv, "--policy-args", "preset=nonsense", "--out", str(bad)]) == 0
+    assert all(e["outcome"] == "error" and "preset" in e["error"] for e in episodes(bad).values())

@@ -25,9 +25,10 @@ from typing import Literal
 import tyro
 from tqdm import tqdm
 
+from sct_core.atomic import atomic_write_text
 from sct_core.config import MODULES, TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
 from sct_core.evaluation.plots import sweep_plot
-from sct_core.evaluation.results import ResultsStore, atomic_write_text
+from sct_core.evaluation.results import ResultsStore
 from sct_core.evaluation.rounds import EpisodeJob, RowRun, env_for, latest_per_episode, make_backend
 from sct_core.evaluation.tables import aggregate, detail_table, stats_to_json, table1
 from sct_core.memory import ExperienceMemory
@@ -150,12 +151,14 @@ def _jobs(
                 inits = inits_of(task)
                 if k < len(inits):
                     specs.append((suite, task.task_id, inits[k]))
+    if cfg.env == "libero":  # a LIBERO env rebuilds its scene (5-8 s, ~1 GB) on every task switch
+        specs.sort(key=lambda spec: (spec[0], spec[1]))  # stable: init-state order within a task
     common = dict(
         env=cfg.env,
         protocol=protocol,
         config=config_to_dict(sct),
         policy=cfg.policy,
-        policy_kwargs=tuple(sorted(a.split("=", 1) for a in cfg.policy_args)),
+        policy_kwargs=tuple(sorted(tuple(a.split("=", 1)) for a in cfg.policy_args)),
         env_kwargs=_env_kwargs(cfg),
         max_steps=cfg.max_steps,
         record=record,

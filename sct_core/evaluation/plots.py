@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
-from sct_core.evaluation.results import publish
+from sct_core.atomic import atomic_file
 from sct_core.evaluation.tables import RowStats
 
 
@@ -40,13 +38,9 @@ def sweep_plot(param: str, values: list[float], stats: list[RowStats], path: Pat
     ax.set_title(title or f"sensitivity to {param} (n = {n} episodes per value)", fontsize=9)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png")
-        publish(tmp, path)
+        with atomic_file(path, "wb") as f:
+            fig.savefig(f, format="png")
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
     return path

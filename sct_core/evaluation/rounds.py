@@ -74,7 +74,7 @@ def env_for(env: str, suite: str, env_kwargs: tuple = ()):
 def _policy(job: EpisodeJob, env):
     key = (job.policy, job.policy_kwargs, job.env, job.suite)
     if key not in _POLICIES:
-        _POLICIES[key] = make_policy(job.policy, env.action_spec, **dict(job.policy_kwargs))
+        _POLICIES[key] = make_policy(job.policy, env.action_spec, env=job.env, **dict(job.policy_kwargs))
     return _POLICIES[key]
 
 

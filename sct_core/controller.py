@@ -221,13 +221,12 @@ class SCTController:
         self, action: np.ndarray, feature: np.ndarray, rng: np.random.Generator, events: list[str]
     ) -> tuple[np.ndarray, LWMEDiagnostics, bool]:
         feats = self.memory.features(self._key)
-        acts = self.memory.actions(self._key)
         if len(feats) and np.shape(feats)[1] != feature.size:
             raise ValueError(
                 f"memory features for {self._key!r} have dim {np.shape(feats)[1]} but the feature "
                 f"extractor gives {feature.size}: the memory was built with other features"
             )
-        out = self._perturber.propose(action, feats, acts, feature, rng)
+        out = self._perturber.propose_for_task(action, self.memory, self._key, feature, rng)
         lwme = out.diagnostics()
         if not out.supported:
             return action, lwme, False

@@ -33,6 +33,7 @@ class _TaskEntries:
     features: np.ndarray | None = None  # (n, F) float64
     actions: np.ndarray | None = None  # (n, D) float64
     images: np.ndarray | None = None  # (k, H, W, C) uint8
+    sq_norms: np.ndarray | None = None  # (n,) ||features_i||², kept in step with features (LWME)
 
 
 def _append(old: np.ndarray | None, new: np.ndarray, capacity: int, name: str) -> np.ndarray:
@@ -90,6 +91,8 @@ class ExperienceMemory:
             raise ValueError(f"features must have shape (n, {e.features.shape[1]}), got {feats.shape}")
         e.actions = _append(e.actions, acts, cap, "actions")
         e.features = _append(e.features, feats, cap, "features")
+        # Validated above, so LWME can trust these per step instead of re-checking the memory.
+        e.sq_norms = _append(e.sq_norms, np.einsum("nf,nf->n", feats, feats), cap, "sq_norms")
 
     def add(self, task: str, feature, action) -> None:
         """Append one successful step: feature (F,), action (D,)."""
@@ -130,6 +133,11 @@ class ExperienceMemory:
     def actions(self, task: str) -> np.ndarray:
         e = self._tasks.get(self._key(task))
         return _readonly(e.actions) if e and e.actions is not None else np.zeros((0, 0))
+
+    def feature_sq_norms(self, task: str) -> np.ndarray:
+        """||v_i||² (n,) of the task's features, in their order (LWME's Eq. 4 via one mat-vec)."""
+        e = self._tasks.get(self._key(task))
+        return _readonly(e.sq_norms) if e and e.sq_norms is not None else np.zeros(0)
 
     def success_images(self, task: str) -> np.ndarray:
         e = self._tasks.get(self._key(task))

@@ -43,26 +43,51 @@ class LWMEResult:
     reason: str = ""  # "" when supported
 
 
-def rbf_log_weights(features: np.ndarray, query: np.ndarray, gamma: float) -> np.ndarray:
-    """log w_i of paper Eq. 4, w_i = exp(-γ ||v_c - v_i||²), for features (M, F) and query (F,)."""
-    diff = features - query
-    return -gamma * np.einsum("mf,mf->m", diff, diff)
+def rbf_log_weights(
+    features: np.ndarray, query: np.ndarray, gamma: float, sq_norms: np.ndarray | None = None
+) -> np.ndarray:
+    """log w_i of paper Eq. 4, w_i = exp(-γ ||v_c - v_i||²), for features (M, F) and query (F,).
+
+    ||v_c - v_i||² = ||v_i||² - 2 v_i·v_c + ||v_c||²: one mat-vec instead of an (M, F) difference
+    matrix; `sq_norms` (M,) = ||v_i||² may be passed in precomputed (the memory caches them).
+    Rounding can make a tiny distance negative, so it is clipped at 0. Squared norms that overflow
+    (features beyond ~1e154) fall back to the difference form, which stays exact there.
+    """
+    sq = np.einsum("mf,mf->m", features, features) if sq_norms is None else sq_norms
+    if not np.all(np.isfinite(sq)):
+        diff = features - query
+        return -gamma * np.einsum("mf,mf->m", diff, diff)
+    d2 = sq - 2.0 * (features @ query) + float(query @ query)
+    return -gamma * np.clip(d2, 0.0, None)
 
 
 def lwme(features, actions, query, gamma: float, weight_floor: float = 0.0) -> LWMEResult:
     """LWME, paper Eq. 4-6: RBF weights, weighted mean a_mu and weighted covariance Q.
 
     Stable: every weight is divided by the largest one before normalising (the common factor
-    cancels in a_mu, Q and n_eff), so memories far from the query never give 0/0. No support (an
-    empty memory, or max raw weight < weight_floor) is returned as a result, not raised.
+    exp(-γ min_i d_i²) cancels in a_mu, Q and n_eff), so memories far from the query never give
+    0/0. No support (an empty memory, or max raw weight < weight_floor) is returned as a result,
+    not raised.
     """
     feats, acts, q = _check_memory(features, actions, query)
+    return _lwme(feats, acts, q, None, gamma, weight_floor)
+
+
+def _lwme(
+    feats: np.ndarray,
+    acts: np.ndarray,
+    q: np.ndarray,
+    sq_norms: np.ndarray | None,
+    gamma: float,
+    weight_floor: float,
+) -> LWMEResult:
+    """`lwme` on already validated float64 arrays (finite, matching shapes)."""
     check_nonnegative("gamma", gamma)
     check_unit_interval("weight_floor", weight_floor)
     m = len(acts)
     if m == 0:
         return LWMEResult(None, None, np.zeros(0), 0.0, 0.0, False, REASON_EMPTY)
-    log_w = rbf_log_weights(feats, q, gamma)
+    log_w = rbf_log_weights(feats, q, gamma, sq_norms)
     top = float(np.max(log_w))
     max_raw = float(np.exp(top))
     if max_raw < weight_floor:
@@ -180,15 +205,36 @@ class GraspPerturber:
         """Perturb a_c (D,) using remembered (features (M, F), actions (M, D)) around query (F,)."""
         a = as_array(a_c, "a_c", (len(self.low),))
         c = self.config
-        res = lwme(features, actions, query, c.gamma, c.weight_floor)
+        return self._outcome(a, lwme(features, actions, query, c.gamma, c.weight_floor), rng)
+
+    def propose_for_task(
+        self, a_c, memory: ExperienceMemory, task: str, query, rng: np.random.Generator
+    ) -> PerturbationOutcome:
+        """`propose` with the task's remembered steps from an `ExperienceMemory`.
+
+        The memory validated its arrays when they were added and caches ||v_i||², so only the
+        query is checked here (the per-step path of the controller).
+        """
+        a = as_array(a_c, "a_c", (len(self.low),))
+        c = self.config
+        acts = memory.actions(task)
+        q = as_array(query, "query", (None,))
+        if len(acts) == 0:
+            feats = np.zeros((0, len(q)))
+            sq = np.zeros(0)
+        else:
+            feats = memory.features(task)
+            sq = memory.feature_sq_norms(task)
+            if feats.shape[1] != len(q):
+                raise ValueError(
+                    f"query must have shape ({feats.shape[1]},) like the memory features, got {q.shape}"
+                )
+        return self._outcome(a, _lwme(feats, acts, q, sq, c.gamma, c.weight_floor), rng)
+
+    def _outcome(self, a: np.ndarray, res: LWMEResult, rng: np.random.Generator) -> PerturbationOutcome:
+        c = self.config
         if res.supported and res.mean.shape != a.shape:
             raise ValueError(f"actions must have shape (M, {len(a)}), got (M, {len(res.mean)})")
         final = perturb(a, res, c.alpha, c.beta, c.temperature, c.sigma, c.lam, self.low, self.high, rng)
         shared = {name: getattr(res, name) for name in _SHARED}
         return PerturbationOutcome(final_action=final, original=a.copy(), **shared)
-
-    def propose_for_task(
-        self, a_c, memory: ExperienceMemory, task: str, query, rng: np.random.Generator
-    ) -> PerturbationOutcome:
-        """`propose` with the task's remembered steps from an `ExperienceMemory`."""
-        return self.propose(a_c, memory.features(task), memory.actions(task), query, rng)

@@ -180,3 +180,36 @@ def _rewrite(tmp_path, **changes):
 def test_wrong_version_and_malformed_contents(tmp_path, changes, match):
     with pytest.raises(MemoryFileError, match=match):
         ExperienceMemory.load(_rewrite(tmp_path, **changes))
+
+
+@given(
+    st.lists(st.integers(0, 6), min_size=1, max_size=6),
+    st.integers(1, 10),
+    st.integers(0, 2**32 - 1),
+)
+def test_cached_feature_sq_norms_follow_every_change(batches, capacity, seed):
+    """The squared norms LWME reads stay equal to ||v_i||² of the stored features (FIFO included)."""
+    rng = np.random.default_rng(seed)
+    mem = ExperienceMemory(capacity_steps_per_task=capacity)
+    for n in batches:
+        mem.extend("t", rng.normal(size=(n, 5)) * 10, rng.normal(size=(n, 7)))
+        feats = mem.features("t")
+        np.testing.assert_allclose(mem.feature_sq_norms("t"), np.sum(feats**2, axis=1), rtol=1e-13)
+        assert len(mem.feature_sq_norms("t")) == mem.num_steps("t")
+    copy = ExperienceMemory(capacity_steps_per_task=capacity)
+    copy.merge(mem)
+    np.testing.assert_array_equal(copy.feature_sq_norms("t"), mem.feature_sq_norms("t"))
+    assert mem.feature_sq_norms("unknown").shape == (0,)
+    if mem.num_steps("t"):
+        with pytest.raises(ValueError, match="read-only"):  # like the features
+            mem.feature_sq_norms("t")[0] = 0.0
+
+
+def test_loaded_memory_has_its_sq_norms(tmp_path):
+    mem = ExperienceMemory()
+    feats, acts = _steps(6)
+    mem.extend("a", feats, acts)
+    back = ExperienceMemory.load(mem.save(tmp_path / "m.npz"))
+    np.testing.assert_allclose(back.feature_sq_norms("a"), np.sum(feats**2, axis=1), rtol=1e-15)
+    mem.clear("a")
+    assert mem.feature_sq_norms("a").shape == (0,)

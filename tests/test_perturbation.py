@@ -16,6 +16,7 @@ from sct_core.perturbation import (
     PerturbationConfig,
     lwme,
     perturb,
+    rbf_log_weights,
 )
 from sct_core.records import LWMEDiagnostics
 
@@ -210,3 +211,82 @@ def test_grasp_perturber_rejects_bad_input():
 def test_config_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
         PerturbationConfig(**kwargs)
+
+
+def _direct_lwme(feats, acts, q, gamma):
+    """Reference Eq. 4-6 from the (M, F) difference matrix, as written in the paper."""
+    log_w = -gamma * np.sum((feats - q) ** 2, axis=1)
+    w = softmax(log_w)
+    mean = w @ acts
+    return w, mean, np.cov(acts.T, aweights=w, bias=True).reshape(acts.shape[1], acts.shape[1])
+
+
+wide = st.floats(-50, 50, allow_nan=False, width=64)
+
+
+@given(
+    st.integers(1, 30).flatmap(
+        lambda m: st.tuples(
+            arrays(np.float64, (m, 4), elements=wide), arrays(np.float64, (m, 3), elements=small)
+        )
+    ),
+    arrays(np.float64, 4, elements=wide),
+    st.floats(0, 5),
+)
+def test_fast_lwme_equals_the_difference_matrix_reference(mem, query, gamma):
+    """The norm-expansion path (memory's cached ||v_i||², one mat-vec) equals Eq. 4-6 written out."""
+    feats, acts = mem
+    w, mean, cov = _direct_lwme(feats, acts, query, gamma)
+    d2 = np.sum((feats - query) ** 2, axis=1)
+    ref_log = -gamma * d2
+    # Rounding of the expansion is ~eps * (||v_i||² + ||v_c||²) per distance.
+    tol = gamma * 1e-13 * (np.sum(feats**2, axis=1) + query @ query + 1.0)
+    assert np.all(np.abs(rbf_log_weights(feats, query, gamma) - ref_log) <= tol)
+    assert np.all(rbf_log_weights(feats, query, gamma) <= 0.0)  # clipped at 0: no weight above 1
+    memory = ExperienceMemory()
+    memory.extend("t", feats, acts)
+    p = GraspPerturber(PerturbationConfig(gamma=gamma, weight_floor=0.0), -np.ones(3), np.ones(3))
+    fast = p.propose_for_task(np.zeros(3), memory, "t", query, np.random.default_rng(0))
+    slow = p.propose(np.zeros(3), feats, acts, query, np.random.default_rng(0))
+    res = lwme(feats, acts, query, gamma)
+    for out in (fast, slow):
+        assert out.supported
+        np.testing.assert_allclose(out.mean, mean, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(out.cov, cov, rtol=1e-8, atol=1e-9)
+        assert out.max_raw_weight == pytest.approx(np.exp(ref_log.max()), rel=1e-9, abs=1e-300)
+    np.testing.assert_allclose(res.weights, w, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(fast.final_action, slow.final_action)  # same numbers either path
+
+
+def test_query_equal_to_a_memory_has_raw_weight_one():
+    feats, acts, _ = _memory(5)
+    res = lwme(feats, acts, feats[3].copy(), gamma=2.0)
+    assert res.max_raw_weight == pytest.approx(1.0, abs=1e-12) and res.max_raw_weight <= 1.0
+    assert int(np.argmax(res.weights)) == 3
+
+
+def test_overflowing_squared_norms_fall_back_to_the_difference_form():
+    _, acts, _ = _memory(6, m=5, f=3, d=2)
+    offsets = np.random.default_rng(6).normal(size=(5, 3))
+    huge = 1e160 + offsets * 1e150  # ||v_i||² overflows to inf; ||v_i - v_c||² ~ 1e300 does not
+    q = huge[2] + 1e149
+    d2 = np.sum((huge - q) ** 2, axis=1)
+    with np.errstate(over="ignore"):
+        assert np.all(np.isfinite(d2)) and not np.all(np.isfinite(np.sum(huge**2, axis=1)))
+    np.testing.assert_allclose(rbf_log_weights(huge, q, 1e-300), -1e-300 * d2, rtol=1e-12)
+    res = lwme(huge, acts, q, 1e-300)
+    assert res.supported and int(np.argmax(res.weights)) == 2
+    np.testing.assert_allclose(res.weights, softmax(-1e-300 * d2), rtol=1e-9)
+
+
+def test_propose_for_task_checks_the_query():
+    feats, acts, q = _memory(7)
+    mem = ExperienceMemory()
+    mem.extend("t", feats, acts)
+    p = GraspPerturber(PerturbationConfig(), -np.ones(7), np.ones(7))
+    with pytest.raises(ValueError, match=r"query must have shape \(6,\)"):
+        p.propose_for_task(np.zeros(7), mem, "t", q[:4], np.random.default_rng(0))
+    with pytest.raises(ValueError, match="query must be finite"):
+        p.propose_for_task(np.zeros(7), mem, "t", np.full(6, np.nan), np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"a_c must have shape \(7,\)"):
+        p.propose_for_task(np.zeros(3), mem, "t", q, np.random.default_rng(0))

@@ -119,6 +119,7 @@ def run_case(case: Case, suite: str, steps: int, directory: Path) -> dict:
         "end_ms": 1e3 * timed.end_s,
         "size_mb": size / 1e6,
         "rest_mb": size_without_cameras(timed.path, directory) / 1e6,
+        "groups": size_by_group(timed.path, directory),
     }
 
 
@@ -133,13 +134,47 @@ def size_without_cameras(path: Path, directory: Path) -> int:
     return out.stat().st_size
 
 
+GROUPS = (  # entity groups of a file, for the byte breakdown
+    ("camera images", "/camera/**"),
+    ("body transforms", "/world/scene/bodies/**"),
+    ("scene geometry", "/world/scene/visual_geometries/**"),
+    ("both 3-D paths", "/world/paths/**"),
+    ("action series", "/actions/**"),
+    (
+        "score, LWME, termination, status series",
+        ["/scores/**", "/lwme/**", "/termination/score/**", "/status/**"],
+    ),
+    ("nearest success image", "/termination/nearest_success/**"),
+    ("metadata, outcome, overview, events, properties", ["/episode/**", "/events/**", "/__properties/**"]),
+)
+
+
+def size_by_group(path: Path, directory: Path) -> list[tuple[str, int]]:
+    """Bytes per entity group: each group written alone (what it adds to an empty file, its
+    part of the chunk manifest included); the blueprint is the rest of the file."""
+    reader = RrdReader(path)
+    (entry,) = reader.recordings()
+    out = directory / "part.rrd"
+
+    def size(content) -> int:
+        reader.stream().filter(content=content).write_rrd(
+            out, application_id=entry.application_id, recording_id=entry.recording_id
+        )
+        return out.stat().st_size
+
+    empty = size("/no/such/entity")
+    rows = [(label, size(content) - empty) for label, content in GROUPS]
+    rows.append(("default blueprint", path.stat().st_size - size("/**")))
+    return rows
+
+
 BOTH = ("agentview", "wrist")
-CASES = (
-    Case("default: 2 cameras 224² q85, flush every 10 steps", BOTH, {}),
-    Case("2 cameras, flush every step", BOTH, {"flush_every": 1}),
-    Case("1 camera 224² q85", ("agentview",), {}),
-    Case("1 camera 128² q60", ("agentview",), {"max_image_side": 128, "jpeg_quality": 60}),
-    Case("1 camera 96² q60", ("agentview",), {"max_image_side": 96, "jpeg_quality": 60}),
+CASES = (  # the env renders both cameras in every case; the recorder keeps what the case says
+    Case("default: agentview 224² q75, flush every 10 steps", BOTH, {}),
+    Case("default, flush every step", BOTH, {"flush_every": 1}),
+    Case("agentview + wrist 224² q75", BOTH, {"cameras": BOTH}),
+    Case("agentview 128² q75", BOTH, {"max_image_side": 128}),
+    Case("agentview 96² q60", BOTH, {"max_image_side": 96, "jpeg_quality": 60}),
 )
 
 
@@ -252,6 +287,7 @@ def main() -> None:
         "without camera images",
     ):
         table.add_column(col, justify="left" if col == "case" else "right")
+    groups = None
     with tempfile.TemporaryDirectory() as tmp:
         for case in CASES:
             r = run_case(case, args.suite, args.steps, Path(tmp))
@@ -267,7 +303,14 @@ def main() -> None:
                 f"{r['size_mb']:.3f}",
                 f"{r['rest_mb']:.3f}",
             )
+            groups = groups or r["groups"]
     Console(width=180).print(table)
+    parts = Table(title=f"where the bytes of the first case go (KB of {CASES[0].label!r})")
+    for col in ("part", "KB"):
+        parts.add_column(col, justify="left" if col == "part" else "right")
+    for label, size in groups:
+        parts.add_row(label, f"{size / 1e3:.1f}")
+    Console(width=180).print(parts)
     print("targets: log <= 2 ms/step, file <= 0.5 MB per 300-step episode")
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times include waits)")
 

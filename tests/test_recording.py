@@ -30,9 +30,9 @@ from sct_core.recording.columns import ColumnBuffer
 from sct_core.recording.geometry import geom_rgba, primitive_batch, quat_wxyz_to_xyzw, visual_geoms
 from sct_core.recording.meshes import decimate, face_caps
 from sct_core.recording.reader import blueprint_views, complete_prefix
-from sct_core.recording.recorder import recording_filename
+from sct_core.recording.recorder import default_cameras, recording_filename
 from sct_core.recording.replay import viewer_command
-from sct_core.recording.scene import POSE_TOLERANCE, SceneLogger
+from sct_core.recording.scene import POSE_TOLERANCE, SceneLogger, shrink_lossless
 from sct_core.recording.step_log import event_level, step_scalars
 from sct_core.records import (
     EpisodeMeta,
@@ -455,7 +455,9 @@ def test_runner_episodes_on_the_tabletop_match_the_file(tmp_path):
     for path, episode in files:
         rec = read_recording(path)
         records, result = episode.records, episode.result
-        assert_matches(rec, records, env.camera_names, max_jpeg_error=8.0)
+        # the default records the fixed agentview camera only; the wrist camera is opt-in
+        assert rec.meta["cameras"] == ["agentview"] and not rec.camera_images("wrist")
+        assert_matches(rec, records, ("agentview",), max_jpeg_error=8.0)
         assert rec.recording_id == result.episode_id
         geometry = [e for e in rec.components if e.startswith(f"{E.SCENE_ROOT}/visual_geometries/")]
         assert len(geometry) > 10  # in each file, also the second (its scene logger is reused)
@@ -607,7 +609,8 @@ def test_texture_shrunk_in_the_file(recorded):
             rb = chunk.to_record_batch()
             if "Mesh3D:albedo_texture_format" in rb.schema.names:
                 fmt = rb.column("Mesh3D:albedo_texture_format")[0].values[0].as_py()
-    assert fmt is not None and max(fmt["width"], fmt["height"]) == 256  # 512² in the model
+    # 512² builtin checker in the model: cut to max_texture (256²), then halved while lossless
+    assert fmt is not None and (fmt["width"], fmt["height"]) == (32, 32)
 
 
 @pytest.mark.parametrize(
@@ -695,6 +698,35 @@ def test_step_scalars_follow_the_declared_series(records):
     values = step_scalars(records[0])
     assert list(values) == list(E.SERIES)
     assert all(len(values[k]) == len(names) for k, names in E.SERIES.items())
+
+
+def test_textures_shrink_only_where_nothing_is_lost():
+    checker = np.zeros((256, 256, 3), np.uint8)
+    checker[:128, :128] = checker[128:, 128:] = (200, 10, 30)  # MuJoCo's builtin: 2x2 squares
+    small = shrink_lossless(checker)
+    assert small.shape == (32, 32, 3)  # stops at MIN_TEXTURE
+    np.testing.assert_array_equal(np.repeat(np.repeat(small, 8, 0), 8, 1), checker)  # exact
+    noisy = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(shrink_lossless(noisy), noisy)
+    stripes = checker.copy()
+    stripes[:, ::2] = 0  # one-pixel detail: halving would lose it
+    np.testing.assert_array_equal(shrink_lossless(stripes), stripes)
+    odd = np.zeros((66, 98, 3), np.uint8)
+    assert shrink_lossless(odd).shape == (33, 49, 3)  # halves once, then odd sides stop it
+
+
+def test_texture_with_detail_is_cut_to_max_texture_only():
+    xml = """<mujoco><asset><texture name="dots" type="2d" builtin="checker" mark="random"
+      random="0.3" markrgb="1 1 1" width="512" height="512"/></asset><worldbody/></mujoco>"""
+    scene = SceneLogger(mujoco.MjModel.from_xml_string(xml), E.SCENE_ROOT, max_texture=256)
+    assert scene._logger._get_texture(0).shape == (256, 256, 3)  # random dots: no lossless halving
+
+
+def test_default_cameras_are_agentview_or_the_first():
+    assert default_cameras(("wrist", "agentview")) == ("agentview",)
+    assert default_cameras(("front", "top")) == ("front",)
+    with pytest.raises(ValueError, match="no cameras"):
+        default_cameras(())
 
 
 def test_event_levels():

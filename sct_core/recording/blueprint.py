@@ -36,10 +36,9 @@ def default_blueprint(
         rrb.TimeSeriesView(origin=E.LWME, name="LWME n_eff, support"),
         rrb.TimeSeriesView(origin=E.STATUS, name="gate / perturbed / stop / goal, gripper opening"),
     )
-    actions = rrb.Grid(
-        *(rrb.TimeSeriesView(origin=entity, name=entity) for entity in E.ACTION_SERIES),
-        grid_columns=2,
-    )
+    # one plot of all 14 action series (each view costs ~8 KB of blueprint in every file); the
+    # legend toggles series, e.g. to compare one dimension's original and final
+    actions = rrb.TimeSeriesView(origin=E.ACTIONS, name="actions: original vs final per dimension")
     text = rrb.Tabs(
         rrb.TextLogView(origin=E.EVENTS, name="events"),
         rrb.TextDocumentView(origin=E.OVERVIEW, name="episode"),

@@ -55,7 +55,10 @@ class ColumnBuffer:
 
     def send(self, rec: rr.RecordingStream) -> None:
         """Send every buffered row (one chunk per entity and kind) and empty the buffer."""
-        for (entity, kind), (steps, times, rows) in self._rows.items():
+        # the reader counts a step by its status row: sent last, a step read back from a file cut
+        # off mid-write has all its other rows too
+        items = sorted(self._rows.items(), key=lambda item: item[0][0] == E.STATUS)
+        for (entity, kind), (steps, times, rows) in items:
             indexes = [rr.TimeColumn(E.STEP, sequence=steps), rr.TimeColumn(E.SIM_TIME, duration=times)]
             rec.send_columns(entity, indexes=indexes, columns=_columns(kind, rows))
         self._rows.clear()

@@ -24,14 +24,18 @@ PATH_COLORS = {PATH_EXECUTED: (255, 140, 0), PATH_BARE: (40, 120, 255)}
 SCENE_ROOT = "world/scene"  # MuJoCo geometry (static) and body transforms (per step)
 
 # Per-step scalar entities -> the names of the series in each (one rr.Scalars batch per entity).
-ACTION_SERIES = {f"actions/{name}": ("original", "final") for name in ACTION_NAMES}
+# All action dimensions share one entity: every entity column repeats the row ids and both time
+# columns (32 bytes a row), so one entity per dimension cost ~45 KB more per 300 steps, and a
+# view more in the blueprint. The series keys read back stay "actions/dx/original", ...
+ACTIONS = "actions"
+ACTION_SERIES = tuple(f"{name}/{kind}" for name in ACTION_NAMES for kind in ("original", "final"))
 SCORES_TRAJECTORY = "scores/trajectory"
 SCORES_QUALITY = "scores/quality"
 LWME = "lwme"
 TERMINATION = "termination/score"
 STATUS = "status"
 SERIES: dict[str, tuple[str, ...]] = {
-    **ACTION_SERIES,
+    ACTIONS: ACTION_SERIES,
     SCORES_TRAJECTORY: ("efficiency", "stability", "smoothness"),
     SCORES_QUALITY: ("quality", "threshold"),
     LWME: ("n_eff", "support"),

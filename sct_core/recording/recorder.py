@@ -46,7 +46,9 @@ class RecorderConfig:
     directory: folder for the `.rrd` files (created when needed).
     mode: `all` keeps every episode, `failures` deletes a successful episode's file at its end,
         `none` records nothing.
-    cameras: cameras to record; empty = every camera of the env.
+    cameras: cameras to record; empty = `agentview` when the env has it (else its first camera).
+        Images are most of a file (the moving wrist camera ~5 KB a frame), so others are opt-in,
+        e.g. `("agentview", "wrist")`.
     jpeg_quality: JPEG quality (1-100) of camera and success-memory images.
     max_image_side: shrink images so their longer side is at most this many pixels (None: as
         rendered). Images are most of a file's size (see docs/recording.md).
@@ -61,7 +63,7 @@ class RecorderConfig:
     directory: Path = Path("recordings")
     mode: Literal["all", "failures", "none"] = "all"
     cameras: tuple[str, ...] = ()
-    jpeg_quality: int = 85
+    jpeg_quality: int = 75
     max_image_side: int | None = None
     flush_every: int = 10
     scene: bool = True
@@ -83,6 +85,16 @@ class RecorderConfig:
             raise ValueError(f"max_image_side must be >= 8 pixels or None, got {self.max_image_side}")
         object.__setattr__(self, "directory", Path(self.directory))
         object.__setattr__(self, "cameras", tuple(self.cameras))
+
+
+DEFAULT_CAMERA = "agentview"
+
+
+def default_cameras(available: tuple[str, ...]) -> tuple[str, ...]:
+    """What is recorded when `RecorderConfig.cameras` is empty: the fixed scene camera."""
+    if not available:
+        raise ValueError("the env has no cameras to record")
+    return (DEFAULT_CAMERA,) if DEFAULT_CAMERA in available else available[:1]
 
 
 def recording_filename(meta: EpisodeMeta, now: dt.datetime | None = None) -> str:
@@ -166,7 +178,7 @@ class EpisodeRecorder:
         self.path = None
         if self.config.mode == "none":
             return
-        cameras = self.config.cameras or tuple(env.camera_names)
+        cameras = self.config.cameras or default_cameras(tuple(env.camera_names))
         unknown = sorted(set(cameras) - set(env.camera_names))
         if unknown:
             raise ValueError(f"cameras {unknown} are not cameras of this env (has {list(env.camera_names)})")
@@ -275,7 +287,8 @@ def compact(path: Path, blueprint: rrb.Blueprint) -> None:
     path = Path(path)
     reader = RrdReader(path)
     (entry,) = reader.recordings()
-    store = reader.stream().collect(optimize=OptimizationProfile.LIVE)
+    # large chunks: fewer per-chunk schemas, and LZ4 sees more consecutive frames at once
+    store = reader.stream().collect(optimize=OptimizationProfile.OBJECT_STORE)
     tmp = path.with_name(f".{path.name}.tmp")
     rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
     try:

@@ -38,10 +38,10 @@ class _BudgetLogger(MJCFLogger):
         tex = super()._get_texture(tex_id)
         h, w = tex.shape[:2]
         scale = self.max_texture / max(h, w)
-        if scale >= 1.0:
-            return tex
-        size = (max(1, round(w * scale)), max(1, round(h * scale)))
-        return cv2.resize(tex, size, interpolation=cv2.INTER_AREA).reshape(size[1], size[0], -1)
+        if scale < 1.0:
+            size = (max(1, round(w * scale)), max(1, round(h * scale)))
+            tex = cv2.resize(tex, size, interpolation=cv2.INTER_AREA).reshape(size[1], size[0], -1)
+        return shrink_lossless(tex)
 
     def _get_mesh_data(self, mesh_id: int):  # overrides the loader's mesh read
         if mesh_id not in self._meshes:
@@ -52,6 +52,21 @@ class _BudgetLogger(MJCFLogger):
                 (vertices, faces, normals, texcoords) if fits else decimate(vertices, texcoords, cap)
             )
         return self._meshes[mesh_id]
+
+
+MIN_TEXTURE = 32  # a lossless shrink stops here: the viewer's filtering blurs tiny textures
+
+
+def shrink_lossless(tex: np.ndarray, min_side: int = MIN_TEXTURE) -> np.ndarray:
+    """`tex` (H, W, C) halved while that loses nothing: while each 2x2 block is one colour (a
+    MuJoCo builtin checker or flat texture), down to `min_side` pixels. The tabletop's 256² floor
+    checker is then 32² (3 KB instead of 196 KB in every file)."""
+    while min(tex.shape[:2]) >= 2 * min_side and tex.shape[0] % 2 == 0 and tex.shape[1] % 2 == 0:
+        half = tex[::2, ::2]
+        if not all(np.array_equal(half, tex[i::2, j::2]) for i in (0, 1) for j in (0, 1)):
+            break
+        tex = half
+    return np.ascontiguousarray(tex)
 
 
 def mesh_face_caps(model: mujoco.MjModel, budget: int) -> dict[int, int]:

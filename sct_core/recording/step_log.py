@@ -41,10 +41,9 @@ def step_scalars(record: StepRecord) -> dict[str, list[float]]:
     yet (scores before the window is full, termination before it runs)."""
     nan = math.nan
     s, lw, term = record.scores, record.lwme, record.termination
-    out = {
-        f"actions/{name}": [float(record.original_action[i]), float(record.final_action[i])]
-        for i, name in enumerate(E.ACTION_NAMES)
-    }
+    # dx original, dx final, dy original, ... (the order of entities.ACTION_SERIES)
+    a, b = record.original_action, record.final_action
+    out = {E.ACTIONS: [v for i in range(len(E.ACTION_NAMES)) for v in (a[i], b[i])]}
     out[E.SCORES_TRAJECTORY] = [s.efficiency, s.stability, s.smoothness] if s else [nan] * 3
     out[E.SCORES_QUALITY] = [s.quality if s else nan, record.quality_threshold]
     out[E.LWME] = [lw.n_eff, float(lw.supported)] if lw else [nan, nan]

@@ -25,6 +25,7 @@ from sct_core.config import (
 )
 from sct_core.controller import SCTController, task_key
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec
+from sct_core.envs.rendering import close_renderer
 from sct_core.features import ImageFeatures, PolicyFeatures
 from sct_core.memory import ExperienceMemory
 
@@ -132,7 +133,9 @@ def rollout(ctrl: SCTController, scene: TinyScene, policy, steps: int, seed: int
 
 @pytest.fixture(scope="module")
 def scene():
-    return TinyScene()
+    tiny = TinyScene()
+    yield tiny
+    close_renderer(tiny.renderer)  # a garbage-collected renderer frees the wrong GL context
 
 
 def test_gate_follows_threshold(scene):

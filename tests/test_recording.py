@@ -24,6 +24,7 @@ from rerun.chunk import RrdReader
 
 from sct_core import cli
 from sct_core.envs.base import TaskSpec
+from sct_core.envs.rendering import close_renderer
 from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
 from sct_core.recording import entities as E
 from sct_core.recording.columns import ColumnBuffer
@@ -178,8 +179,10 @@ def make_result(n: int, outcome: str = "failure", episode_id: str = "ep-unit") -
 
 
 @pytest.fixture(scope="module")
-def env() -> InlineEnv:
-    return InlineEnv()
+def env():
+    inline = InlineEnv()
+    yield inline
+    close_renderer(inline.renderer)  # a garbage-collected renderer frees the wrong GL context
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,8 @@ import mujoco
 import numpy as np
 from PIL import Image
 
+from sct_core.envs.rendering import close_renderer, disable_slow_effects
+
 CAMERA_ALIASES = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
 RENDER_QUALITIES = ("fast", "full")
 OPENVLA_RENDER_SIZE = 256  # OpenVLA renders LIBERO at 256 and resizes to the model's 224
@@ -72,10 +74,9 @@ class LiberoCameras:
             raise ValueError(f"unknown LIBERO camera {camera!r}; choose one of {', '.join(CAMERA_ALIASES)}")
         self._renderer.update_scene(data, camera=cam_id, scene_option=self._option)
         if self._fast:  # scene flags are reset by update_scene, so set them after it
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+            disable_slow_effects(self._renderer)
         img = np.ascontiguousarray(self._renderer.render()[:, ::-1])
         return openvla_resize(img, self.image_size) if self._resize else img
 
     def close(self) -> None:
-        self._renderer.close()
+        close_renderer(self._renderer)

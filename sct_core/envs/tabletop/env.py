@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
+from sct_core.envs.rendering import close_renderer
 from sct_core.envs.tabletop import predicates as P
 from sct_core.envs.tabletop.robot import FINGER_OPEN, HOME_QPOS, ArmController
 from sct_core.envs.tabletop.scene import (
@@ -21,7 +22,6 @@ from sct_core.envs.tabletop.scene import (
     TABLE_Z,
     TIMESTEP,
     build_model,
-    close_renderer,
     configure_scene,
 )
 from sct_core.envs.tabletop.suites import SUITE_NAMES, get_suite

@@ -5,6 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from sct_core.envs.rendering import disable_slow_effects
 from sct_core.envs.tabletop.objects import ObjectSpec
 from sct_core.envs.tabletop.robot import robot_xml
 
@@ -94,18 +95,4 @@ def build_model(objects: tuple[ObjectSpec, ...], render_quality: str = "fast") -
 def configure_scene(renderer: mujoco.Renderer, render_quality: str) -> None:
     """Fast render: shadows and reflections off (must be set after every `update_scene`)."""
     if render_quality == "fast":
-        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-
-
-def close_renderer(renderer: mujoco.Renderer) -> None:
-    """Close a renderer without breaking the others in this process.
-
-    `mujoco.Renderer.close` (3.x) frees its MjrContext while whatever GL context is current stays
-    current, which deletes the textures and framebuffers of the *last created* renderer instead.
-    Making its own context current first avoids that.
-    """
-    gl = getattr(renderer, "_gl_context", None)
-    if gl is not None:
-        gl.make_current()
-    renderer.close()
+        disable_slow_effects(renderer)

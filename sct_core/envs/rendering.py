@@ -20,6 +20,11 @@ def close_renderer(renderer: mujoco.Renderer) -> None:
     Making its own context current first avoids that.
     """
     gl = getattr(renderer, "_gl_context", None)
-    if gl is not None:
-        gl.make_current()
+    try:
+        if gl is not None:
+            gl.make_current()
+    except Exception:
+        # At interpreter exit mujoco's EGL display may already be terminated, and its contexts with
+        # it: forget ours so that neither this close nor a later __del__ tries to free it again.
+        gl._context = None
     renderer.close()

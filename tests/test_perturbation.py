@@ -88,12 +88,18 @@ def test_lwme_rejects_bad_shapes():
 small = st.floats(-3, 3, allow_nan=False, width=64)
 
 
-@given(
-    st.integers(1, 12).flatmap(
+def memories(max_m: int, f: int, d: int, feature_elements, action_elements=small):
+    """(features (M, f), actions (M, d)) with 1 <= M <= max_m."""
+    return st.integers(1, max_m).flatmap(
         lambda m: st.tuples(
-            arrays(np.float64, (m, 3), elements=small), arrays(np.float64, (m, 4), elements=small)
+            arrays(np.float64, (m, f), elements=feature_elements),
+            arrays(np.float64, (m, d), elements=action_elements),
         )
-    ),
+    )
+
+
+@given(
+    memories(12, 3, 4, small),
     arrays(np.float64, 3, elements=small),
     st.floats(0, 20),
 )
@@ -225,11 +231,7 @@ wide = st.floats(-50, 50, allow_nan=False, width=64)
 
 
 @given(
-    st.integers(1, 30).flatmap(
-        lambda m: st.tuples(
-            arrays(np.float64, (m, 4), elements=wide), arrays(np.float64, (m, 3), elements=small)
-        )
-    ),
+    memories(30, 4, 3, wide),
     arrays(np.float64, 4, elements=wide),
     st.floats(0, 5),
 )

@@ -161,11 +161,19 @@ class InlineBackend:
         pass
 
 
+def _share_cores(workers: int) -> None:
+    """Environment for worker processes, read at their start: one-threaded BLAS (the mat-vecs are
+    small), and Mesa llvmpipe's rasteriser threads split between the workers so that W renderers
+    do not each spread over every core."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("LP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
+
+
 class PoolBackend:
     """A pool of `workers` spawned processes (spawn: no MuJoCo/EGL state is forked)."""
 
     def __init__(self, workers: int) -> None:
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # spawned children read it at numpy import
+        _share_cores(workers)
         self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
     def run(self, items: Sequence[tuple[EpisodeJob, ExperienceMemory]]) -> Iterator[tuple[int, Output]]:
@@ -189,7 +197,7 @@ class RayBackend:
         self._ray = ray
         self._owns = not ray.is_initialized()
         if self._owns:
-            os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+            _share_cores(workers)
             env = {"env_vars": {k: v for k, v in os.environ.items() if k in _FORWARD_ENV}}
             if address:
                 ray.init(address=address, runtime_env=env, log_to_driver=False)
@@ -216,6 +224,7 @@ _FORWARD_ENV = (
     "HF_HUB_OFFLINE",
     "TRANSFORMERS_OFFLINE",
     "OPENBLAS_NUM_THREADS",
+    "LP_NUM_THREADS",
 )
 
 

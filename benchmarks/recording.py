@@ -170,11 +170,12 @@ def size_by_group(path: Path, directory: Path) -> list[tuple[str, int]]:
 
 BOTH = ("agentview", "wrist")
 CASES = (  # the env renders both cameras in every case; the recorder keeps what the case says
-    Case("default: agentview 224² q75, flush every 10 steps", BOTH, {}),
+    Case("default: agentview 224² AV1 (CRF 38), flush every 10 steps", BOTH, {}),
     Case("default, flush every step", BOTH, {"flush_every": 1}),
-    Case("agentview + wrist 224² q75", BOTH, {"cameras": BOTH}),
-    Case("agentview 128² q75", BOTH, {"max_image_side": 128}),
-    Case("agentview 96² q60", BOTH, {"max_image_side": 96, "jpeg_quality": 60}),
+    Case("agentview 224² H.264 (CRF 26)", BOTH, {"image_codec": "h264"}),
+    Case("agentview 224² JPEG q75", BOTH, {"image_codec": "jpeg"}),
+    Case("agentview + wrist 224² AV1", BOTH, {"cameras": BOTH}),
+    Case("agentview 128² AV1", BOTH, {"max_image_side": 128}),
 )
 
 

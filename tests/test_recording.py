@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
 from sct_core import cli
-from sct_core.envs.base import TaskSpec
+from sct_core.envs.base import ActionSpec, TaskSpec
 from sct_core.envs.rendering import close_renderer
 from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
 from sct_core.recording import entities as E
@@ -75,6 +75,7 @@ class InlineEnv:
 
     suite = "unit"
     camera_names = CAMERAS
+    action_spec = ActionSpec(-np.ones(7), np.ones(7), 0.01, 0.1, control_dt=0.02)  # 10 x 2 ms physics
 
     def __init__(self) -> None:
         self.model = mujoco.MjModel.from_xml_string(XML)
@@ -260,7 +261,7 @@ def expected_series(records: list[StepRecord]) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, dtype=float) for k, v in out.items()}
 
 
-def assert_matches(rec, records: list[StepRecord], cameras: tuple[str, ...], max_jpeg_error: float) -> None:
+def assert_matches(rec, records: list[StepRecord], cameras: tuple[str, ...], max_image_error: float) -> None:
     """The file read back holds exactly the records: steps, every series, images, both paths."""
     assert rec.num_steps == len(records)
     np.testing.assert_array_equal(rec.steps, [r.step for r in records])
@@ -269,12 +270,12 @@ def assert_matches(rec, records: list[StepRecord], cameras: tuple[str, ...], max
     for key, values in expected_series(records).items():
         np.testing.assert_array_equal(rec.series[key], values, err_msg=key)
     for cam in cameras:
-        frames = rec.camera_images(cam)
+        frames = rec.camera_frames(cam)
         assert sorted(frames) == [r.step for r in records]
         for r in records:
-            img = decode_jpeg(frames[r.step])
+            img = frames[r.step]
             assert img.shape == r.images[cam].shape and img.dtype == np.uint8
-            assert np.abs(img.astype(int) - r.images[cam].astype(int)).mean() < max_jpeg_error
+            assert np.abs(img.astype(int) - r.images[cam].astype(int)).mean() < max_image_error
     np.testing.assert_allclose(rec.paths[E.PATH_EXECUTED], [r.eef_pos for r in records], atol=1e-6)  # float32
     np.testing.assert_allclose(rec.paths[E.PATH_BARE], [r.bare_eef_pos for r in records], atol=1e-6)
     assert [(e.step, e.text) for e in rec.events if not e.text.startswith("episode ended")] == [
@@ -284,9 +285,18 @@ def assert_matches(rec, records: list[StepRecord], cameras: tuple[str, ...], max
 
 def test_whole_file_matches_the_records(recorded, records):
     _, rec = recorded
-    assert_matches(rec, records, CAMERAS, max_jpeg_error=6.0)  # q85 of a small render
+    assert_matches(rec, records, CAMERAS, max_image_error=6.0)  # AV1 at the default CRF
     q = rec.series["scores/quality/quality"]
     assert np.isnan(q[:4]).all() and not np.isnan(q[4:]).any()
+
+
+@pytest.mark.parametrize("codec", ["av1", "h264", "jpeg"])
+def test_every_image_codec_reads_back(env, records, tmp_path, codec):
+    rec = read_recording(record_episode(env, records, tmp_path, image_codec=codec).path)
+    assert_matches(rec, records, CAMERAS, max_image_error=6.0)
+    stored = rec.components[E.camera_entity("front")]
+    assert ("VideoStream:sample" in stored) == (codec != "jpeg")
+    assert ("EncodedImage:blob" in stored) == (codec == "jpeg")
 
 
 def test_image_colours_survive(recorded, records):
@@ -294,7 +304,7 @@ def test_image_colours_survive(recorded, records):
     # RGB in, RGB out (OpenCV encodes BGR): the decoded frame is far from the channel-swapped one
     first, got = (
         records[0].images["front"].astype(int),
-        decode_jpeg(rec.camera_images("front")[0]).astype(int),
+        rec.camera_frames("front")[0].astype(int),
     )
     assert np.abs(got - first[..., ::-1]).mean() > 3 * np.abs(got - first).mean()
 
@@ -459,8 +469,8 @@ def test_runner_episodes_on_the_tabletop_match_the_file(tmp_path):
         rec = read_recording(path)
         records, result = episode.records, episode.result
         # the default records the fixed agentview camera only; the wrist camera is opt-in
-        assert rec.meta["cameras"] == ["agentview"] and not rec.camera_images("wrist")
-        assert_matches(rec, records, ("agentview",), max_jpeg_error=8.0)
+        assert rec.meta["cameras"] == ["agentview"] and not rec.camera_frames("wrist")
+        assert_matches(rec, records, ("agentview",), max_image_error=8.0)
         assert rec.recording_id == result.episode_id
         geometry = [e for e in rec.components if e.startswith(f"{E.SCENE_ROOT}/visual_geometries/")]
         assert len(geometry) > 10  # in each file, also the second (its scene logger is reused)
@@ -548,7 +558,7 @@ def test_interrupted_process_leaves_a_readable_file(tmp_path, ending, flush_ever
         rec = read_recording(path)
         assert rec.outcome is None
         np.testing.assert_array_equal(rec.steps, np.arange(n))  # every flushed step, no more
-        assert len(rec.camera_images("front")) == n
+        assert len(rec.camera_frames("front")) == n  # the video decodes up to the last flush
 
 
 def test_file_cut_mid_message_reads_back_a_prefix(env, records, tmp_path):
@@ -599,7 +609,7 @@ def test_camera_subset_and_image_size(env, records, tmp_path):
     recorder = record_episode(env, records[:3], tmp_path, cameras=("front",), max_image_side=32)
     rec = read_recording(recorder.path)
     assert rec.meta["cameras"] == ["front"]
-    assert decode_jpeg(rec.camera_images("front")[0]).shape == (24, 32, 3)  # 48x64 shrunk, aspect kept
+    assert rec.camera_frames("front")[0].shape == (24, 32, 3)  # 48x64 shrunk, aspect kept
     with pytest.raises(ValueError, match="cameras"):
         record_episode(env, records[:1], tmp_path, cameras=("top",))
 
@@ -618,7 +628,16 @@ def test_texture_shrunk_in_the_file(recorded):
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("mode", "some"), ("jpeg_quality", 0), ("flush_every", 0), ("max_texture", 0), ("max_image_side", 4)],
+    [
+        ("mode", "some"),
+        ("jpeg_quality", 0),
+        ("flush_every", 0),
+        ("max_texture", 0),
+        ("max_image_side", 4),
+        ("image_codec", "png"),
+        ("video_crf", 64),
+        ("keyframe_interval", 0),
+    ],
 )
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):

@@ -13,7 +13,15 @@ import rerun as rr
 
 from sct_core.recording import entities as E
 
-SCALARS, JPEG, SEGMENT, TRANSFORM, TEXT, CLEAR = "scalars", "jpeg", "segment", "transform", "text", "clear"
+SCALARS, JPEG, VIDEO, SEGMENT, TRANSFORM, TEXT, CLEAR = (
+    "scalars",
+    "jpeg",
+    "video",
+    "segment",
+    "transform",
+    "text",
+    "clear",
+)
 
 
 def _columns(kind: str, rows: list):
@@ -21,6 +29,10 @@ def _columns(kind: str, rows: list):
         return rr.Scalars.columns(scalars=np.asarray(rows, dtype=np.float64))
     if kind == JPEG:  # rows: JPEG bytes
         return rr.EncodedImage.columns(blob=rows, media_type=["image/jpeg"] * len(rows))
+    if kind == VIDEO:  # rows: (sample bytes, is keyframe)
+        # is_keyframe is a sparse marker in rerun (only `true` may be logged) and derivable from
+        # the samples, so only the samples go in
+        return rr.VideoStream.columns(sample=[sample for sample, _ in rows])
     if kind == SEGMENT:  # rows: (2, 3) arrays, one line strip per step
         return rr.LineStrips3D.columns(strips=rows).partition([1] * len(rows))
     if kind == TRANSFORM:  # rows: (translation (3,), quaternion xyzw (4,))

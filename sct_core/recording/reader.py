@@ -20,6 +20,7 @@ import pyarrow as pa
 from rerun.chunk import RrdReader
 
 from sct_core.recording import entities as E
+from sct_core.recording.video import codec_name, decode_samples
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,7 @@ class Recording:
     sim_time: np.ndarray  # (N,) seconds
     series: dict[str, np.ndarray]  # "actions/dx/original", "scores/quality/threshold", ... -> (N,)
     images: dict[str, dict[int, bytes]]  # image entity -> step -> JPEG bytes
+    videos: dict[str, tuple[str, dict[int, bytes]]]  # video entity -> (codec, step -> sample)
     paths: dict[str, np.ndarray]  # path entity -> (N, 3): the end point logged at each step
     body_translations: dict[str, np.ndarray]  # moving body entity -> (N, 3), held between changes
     body_quaternions: dict[str, np.ndarray]  # moving body entity -> (N, 4) wxyz, held likewise
@@ -53,8 +55,15 @@ class Recording:
     def num_steps(self) -> int:
         return int(self.steps.size)
 
-    def camera_images(self, name: str) -> dict[int, bytes]:
-        return self.images.get(E.camera_entity(name), {})
+    def camera_frames(self, name: str) -> dict[int, np.ndarray]:
+        """Step -> decoded uint8 RGB frame of camera `name`, however it was stored (empty if
+        the camera was not recorded)."""
+        entity = E.camera_entity(name)
+        if entity in self.videos:
+            codec, samples = self.videos[entity]
+            steps = sorted(samples)
+            return dict(zip(steps, decode_samples(codec, [samples[s] for s in steps]), strict=True))
+        return {step: decode_jpeg(data) for step, data in sorted(self.images.get(entity, {}).items())}
 
 
 def decode_jpeg(data: bytes) -> np.ndarray:
@@ -173,6 +182,15 @@ def _first(values: pa.Array) -> np.ndarray:
     return np.asarray(values[0].as_py(), dtype=np.float64)
 
 
+def _blobs(by_step: dict[int, tuple[float, dict]], component: str) -> dict[int, bytes]:
+    """Step -> the bytes of a blob component (an image, a video sample) logged at that step."""
+    return {
+        step: values[component][0].values.to_numpy(zero_copy_only=False).tobytes()
+        for step, (_, values) in by_step.items()
+        if component in values
+    }
+
+
 def _hold(values: np.ndarray) -> np.ndarray:
     """Latest-at along the steps: a row without a value keeps the previous one (as the viewer
     does for a body whose pose is only logged when it changes)."""
@@ -223,13 +241,14 @@ def read_recording(path: str | Path) -> Recording:
         table = aligned(entity, "Scalars:scalars", len(names), _batch)
         series.update({f"{entity}/{name}": table[:, k] for k, name in enumerate(names)})
     images = {
-        entity: {
-            step: values["EncodedImage:blob"][0].values.to_numpy(zero_copy_only=False).tobytes()
-            for step, (_, values) in by_step.items()
-            if "EncodedImage:blob" in values
-        }
-        for entity, by_step in temporal.items()
-        if "EncodedImage:blob" in components[entity]
+        e: _blobs(by_step, "EncodedImage:blob")
+        for e, by_step in temporal.items()
+        if "EncodedImage:blob" in components[e]
+    }
+    videos = {
+        e: (codec_name(static[(e, "VideoStream:codec")][0].as_py()), _blobs(by_step, "VideoStream:sample"))
+        for e, by_step in temporal.items()
+        if "VideoStream:sample" in components[e]
     }
     paths = {
         entity: aligned(entity, "LineStrips3D:strips", 3, lambda v: np.asarray(v[0].as_py()[-1]))
@@ -255,6 +274,7 @@ def read_recording(path: str | Path) -> Recording:
         sim_time=sim_time,
         series=series,
         images=images,
+        videos=videos,
         paths=paths,
         body_translations=translations,
         body_quaternions=quaternions,

@@ -30,13 +30,15 @@ from sct_core.recording import entities as E
 from sct_core.recording.blueprint import default_blueprint
 from sct_core.recording.columns import TEXT, ColumnBuffer
 from sct_core.recording.scene import SceneLogger
-from sct_core.recording.step_log import StepLogger
+from sct_core.recording.step_log import ImageSettings, StepLogger
+from sct_core.recording.video import VIDEO_CODECS
 from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
 
 if TYPE_CHECKING:
     from sct_core.envs.base import Env
 
 RECORD_MODES = ("all", "failures", "none")
+IMAGE_CODECS = (*VIDEO_CODECS, "jpeg")
 
 
 @dataclass(frozen=True)
@@ -49,7 +51,13 @@ class RecorderConfig:
     cameras: cameras to record; empty = `agentview` when the env has it (else its first camera).
         Images are most of a file (the moving wrist camera ~5 KB a frame), so others are opt-in,
         e.g. `("agentview", "wrist")`.
-    jpeg_quality: JPEG quality (1-100) of camera and success-memory images.
+    image_codec: how camera frames are stored: `av1` (default) or `h264` as one video stream per
+        camera (a quarter of the bytes of JPEGs at the same error; the Rerun viewer decodes AV1
+        itself, H.264 needs ffmpeg in a native viewer), or `jpeg`, one image per step.
+    video_crf: the video codec's constant rate factor (AV1 0-63, H.264 0-51; lower = better;
+        None: the codec's default, AV1 38 / H.264 26, about the error of JPEG quality 75).
+    keyframe_interval: steps between video keyframes (the viewer seeks from the one before).
+    jpeg_quality: JPEG quality (1-100) of success-memory images and of camera images with `jpeg`.
     max_image_side: shrink images so their longer side is at most this many pixels (None: as
         rendered). Images are most of a file's size (see docs/recording.md).
     flush_every: write buffered steps to disk every this many steps; `kill -9` loses at most the
@@ -63,6 +71,9 @@ class RecorderConfig:
     directory: Path = Path("recordings")
     mode: Literal["all", "failures", "none"] = "all"
     cameras: tuple[str, ...] = ()
+    image_codec: Literal["av1", "h264", "jpeg"] = "av1"
+    video_crf: int | None = None
+    keyframe_interval: int = 100
     jpeg_quality: int = 75
     max_image_side: int | None = None
     flush_every: int = 10
@@ -73,6 +84,18 @@ class RecorderConfig:
     def __post_init__(self) -> None:
         if self.mode not in RECORD_MODES:
             raise ValueError(f"mode must be one of {', '.join(RECORD_MODES)}, got {self.mode!r}")
+        if self.image_codec not in IMAGE_CODECS:
+            raise ValueError(
+                f"image_codec must be one of {', '.join(IMAGE_CODECS)}, got {self.image_codec!r}"
+            )
+        spec = VIDEO_CODECS.get(self.image_codec)
+        if spec is not None and self.video_crf is not None and not 0 <= int(self.video_crf) <= spec.max_crf:
+            raise ValueError(
+                f"video_crf must be in [0, {VIDEO_CODECS[self.image_codec].max_crf}] for {self.image_codec},"
+                f" got {self.video_crf}"
+            )
+        if int(self.keyframe_interval) < 1:
+            raise ValueError(f"keyframe_interval must be >= 1 step, got {self.keyframe_interval}")
         if not 1 <= int(self.jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
         if int(self.flush_every) < 1:
@@ -85,6 +108,14 @@ class RecorderConfig:
             raise ValueError(f"max_image_side must be >= 8 pixels or None, got {self.max_image_side}")
         object.__setattr__(self, "directory", Path(self.directory))
         object.__setattr__(self, "cameras", tuple(self.cameras))
+
+    @property
+    def crf(self) -> int:
+        """The CRF the video encoder uses (`video_crf` or the codec's default)."""
+        spec = VIDEO_CODECS.get(self.image_codec)
+        if self.video_crf is not None or spec is None:
+            return int(self.video_crf or 0)
+        return spec.default_crf
 
 
 DEFAULT_CAMERA = "agentview"
@@ -203,8 +234,17 @@ class EpisodeRecorder:
             rr.TextDocument(overview_markdown(self._meta, None), media_type="text/markdown"),
             static=True,
         )
-        StepLogger.log_static(rec)
-        self._steps = StepLogger(self._buffer, self.config.jpeg_quality, cameras, self.config.max_image_side)
+        c = self.config
+        images = ImageSettings(
+            c.image_codec,
+            c.jpeg_quality,
+            c.max_image_side,
+            c.crf,
+            c.keyframe_interval,
+            fps=1.0 / env.action_spec.control_dt,
+        )
+        self._steps = StepLogger(self._buffer, images, cameras)
+        self._steps.log_static(rec)
         self._scene = scene
         if scene is not None:
             scene.reset_poses()
@@ -275,6 +315,7 @@ class EpisodeRecorder:
         if self._rec is not None:
             self._write()
             self._rec.disconnect()
+            self._steps.close()
             _OPEN.discard(self)
         self._rec = None
         self._steps = None

@@ -3,28 +3,35 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import rerun as rr
 
 from sct_core.recording import entities as E
-from sct_core.recording.columns import CLEAR, JPEG, SCALARS, SEGMENT, TEXT, ColumnBuffer
+from sct_core.recording.columns import CLEAR, JPEG, SCALARS, SEGMENT, TEXT, VIDEO, ColumnBuffer
+from sct_core.recording.video import VIDEO_CODECS, VideoEncoder
 from sct_core.records import StepRecord
+
+
+def shrink(image: np.ndarray, max_side: int | None) -> np.ndarray:
+    """An upright uint8 RGB (H, W, 3) or grey (H, W) image shrunk so its longer side is at most
+    `max_side` pixels (never enlarged; aspect kept)."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        raise ValueError(f"image must be uint8 (H, W, 3) RGB or (H, W) grey, got {img.dtype} {img.shape}")
+    h, w = img.shape[:2]
+    if max_side is None or max(h, w) <= max_side:
+        return img
+    scale = max_side / max(h, w)
+    return cv2.resize(img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
 
 
 def encode_jpeg(image: np.ndarray, quality: int, max_side: int | None = None) -> bytes:
     """JPEG bytes of an upright uint8 RGB (H, W, 3) or grey (H, W) image, first shrunk so its
     longer side is at most `max_side` pixels (never enlarged)."""
-    img = np.asarray(image)
-    if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
-        raise ValueError(f"image must be uint8 (H, W, 3) RGB or (H, W) grey, got {img.dtype} {img.shape}")
-    h, w = img.shape[:2]
-    if max_side is not None and max(h, w) > max_side:
-        scale = max_side / max(h, w)
-        img = cv2.resize(
-            img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA
-        )
+    img = shrink(image, max_side)
     bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img  # OpenCV encodes BGR
     # Restart markers every 2 MCUs byte-align the stream, so the unchanged parts of consecutive
     # frames become identical bytes that the file's LZ4 compression removes (about half the
@@ -34,6 +41,20 @@ def encode_jpeg(image: np.ndarray, quality: int, max_side: int | None = None) ->
     if not ok:
         raise RuntimeError(f"JPEG encoding failed for an image of shape {img.shape}")
     return buf.tobytes()
+
+
+@dataclass(frozen=True)
+class ImageSettings:
+    """How camera frames are stored: `codec` "av1" / "h264" (a video stream per camera, at
+    `crf`, a keyframe every `keyframe_interval` steps, `fps` = control rate) or "jpeg" (one
+    image per step at `jpeg_quality`). Success-memory images are always JPEG."""
+
+    codec: str = "av1"
+    jpeg_quality: int = 75
+    max_side: int | None = None
+    crf: int = 38
+    keyframe_interval: int = 100
+    fps: float = 20.0
 
 
 def step_scalars(record: StepRecord) -> dict[str, list[float]]:
@@ -72,23 +93,44 @@ class StepLogger:
     """Turns `StepRecord`s into buffered rows; remembers what it needs between steps (the
     previous path points, which success image is shown)."""
 
-    def __init__(
-        self, buffer: ColumnBuffer, jpeg_quality: int, cameras: tuple[str, ...], max_side: int | None
-    ) -> None:
+    def __init__(self, buffer: ColumnBuffer, images: ImageSettings, cameras: tuple[str, ...]) -> None:
         self.buffer = buffer
-        self.jpeg_quality = jpeg_quality
+        self.images = images
         self.cameras = cameras
-        self.max_side = max_side
+        self._encoders: dict[str, VideoEncoder] = {}  # made at a camera's first frame (its size)
         self._prev: dict[str, np.ndarray] = {}
         self._nearest_index: int | None = None
 
-    @staticmethod
-    def log_static(rec: rr.RecordingStream) -> None:
-        """Name every series and colour both paths once (static)."""
+    def log_static(self, rec: rr.RecordingStream) -> None:
+        """Name every series, colour both paths and declare each camera's video codec (static)."""
         for entity, names in E.SERIES.items():
             rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
         for entity, color in E.PATH_COLORS.items():
             rec.log(entity, rr.LineStrips3D.from_fields(colors=[color], radii=[0.002]), static=True)
+        if self.images.codec in VIDEO_CODECS:
+            codec = VIDEO_CODECS[self.images.codec].rerun
+            for name in self.cameras:
+                rec.log(E.camera_entity(name), rr.VideoStream(codec=codec), static=True)
+
+    def close(self) -> None:
+        for encoder in self._encoders.values():
+            encoder.close()
+        self._encoders.clear()
+
+    def _add_camera(self, name: str, step: int, t: float, image: np.ndarray) -> None:
+        s = self.images
+        if s.codec not in VIDEO_CODECS:
+            self.buffer.add(
+                E.camera_entity(name), JPEG, step, t, encode_jpeg(image, s.jpeg_quality, s.max_side)
+            )
+            return
+        frame = shrink(image, s.max_side)
+        if frame.ndim == 2:
+            frame = np.repeat(frame[..., None], 3, axis=2)
+        if name not in self._encoders:
+            h, w = frame.shape[:2]
+            self._encoders[name] = VideoEncoder(s.codec, w, h, s.crf, s.keyframe_interval, s.fps)
+        self.buffer.add(E.camera_entity(name), VIDEO, step, t, self._encoders[name].encode(frame))
 
     def add(self, record: StepRecord) -> None:
         add = self.buffer.add
@@ -98,8 +140,7 @@ class StepLogger:
         for name in self.cameras:
             if name not in record.images:
                 raise ValueError(f"camera {name!r} is not in the step record (has {sorted(record.images)})")
-            jpeg = encode_jpeg(record.images[name], self.jpeg_quality, self.max_side)
-            add(E.camera_entity(name), JPEG, step, t, jpeg)
+            self._add_camera(name, step, t, record.images[name])
         for entity, point in ((E.PATH_EXECUTED, record.eef_pos), (E.PATH_BARE, record.bare_eef_pos)):
             p = np.asarray(point, dtype=np.float32).reshape(3)
             # one segment from the previous point: the view's time range draws the whole path
@@ -118,6 +159,6 @@ class StepLogger:
         if index is None:
             self.buffer.add(E.NEAREST_SUCCESS, CLEAR, record.step, record.sim_time, None)
         else:
-            jpeg = encode_jpeg(term.top_images[0], self.jpeg_quality, self.max_side)
+            jpeg = encode_jpeg(term.top_images[0], self.images.jpeg_quality, self.images.max_side)
             self.buffer.add(E.NEAREST_SUCCESS, JPEG, record.step, record.sim_time, jpeg)
         self._nearest_index = index

@@ -136,7 +136,7 @@ def size_without_cameras(path: Path, directory: Path) -> int:
 
 GROUPS = (  # entity groups of a file, for the byte breakdown
     ("camera images", "/camera/**"),
-    ("body transforms", "/world/scene/bodies/**"),
+    ("body transforms (one batched entity)", "/world/scene/body_poses/**"),
     ("scene geometry", "/world/scene/visual_geometries/**"),
     ("both 3-D paths", "/world/paths/**"),
     ("action series", "/actions/**"),

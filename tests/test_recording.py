@@ -27,7 +27,7 @@ from sct_core.envs.base import ActionSpec, TaskSpec
 from sct_core.envs.rendering import close_renderer
 from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
 from sct_core.recording import entities as E
-from sct_core.recording.columns import ColumnBuffer
+from sct_core.recording.columns import TRANSFORM, ColumnBuffer
 from sct_core.recording.geometry import geom_rgba, primitive_batch, quat_wxyz_to_xyzw, visual_geoms
 from sct_core.recording.meshes import decimate, face_caps
 from sct_core.recording.reader import blueprint_views, complete_prefix
@@ -335,17 +335,25 @@ def test_scene_geometry_once_and_moving_body_transforms(recorded, records, env):
     assert "Boxes3D:half_sizes" in rec.components[f"{E.SCENE_ROOT}/visual_geometries/cube/boxes"]
     assert "Capsules3D:lengths" in rec.components[f"{E.SCENE_ROOT}/visual_geometries/table/capsules"]
     m = env.model
+    assert set(rec.body_translations) == {"cube", "eef", "table", "world"}  # every body with geometry
     for name in ("cube", "eef"):
         b = m.body(name).id
-        entity = f"{E.SCENE_ROOT}/bodies/{name}"
         tol = POSE_TOLERANCE  # poses are held until they move by more than this
-        np.testing.assert_allclose(rec.body_translations[entity], [r.body_xpos[b] for r in records], atol=tol)
-        np.testing.assert_allclose(rec.body_quaternions[entity], [r.body_xquat[b] for r in records], atol=tol)
-    rows = {}
+        np.testing.assert_allclose(rec.body_translations[name], [r.body_xpos[b] for r in records], atol=tol)
+        np.testing.assert_allclose(rec.body_quaternions[name], [r.body_xquat[b] for r in records], atol=tol)
+    # one entity places every body frame, one row per body: welded bodies once, at step 0 (the
+    # records start at step 0 too), moving ones at every step where they moved
+    rows = []
     for chunk in RrdReader(path).stream():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-    assert rows[f"/{E.SCENE_ROOT}/bodies/table"] == 1  # a static body is posed once, not per step
-    assert rows[f"/{E.SCENE_ROOT}/bodies/eef"] == 1 + len(records)  # a moving one at every step
+        if chunk.entity_path == f"/{E.BODY_POSES}":
+            rb = chunk.to_record_batch()
+            frames = [f for (f,) in rb.column("Transform3D:child_frame").to_pylist()]
+            rows += list(zip(rb.column(E.STEP).to_pylist(), frames, strict=True))
+    assert sorted(f for s, f in rows if f in ("body/world", "body/table")) == ["body/table", "body/world"]
+    assert sum(f == "body/eef" for _, f in rows) == len(records)  # it moves at every step
+    assert {s for s, f in rows if f == "body/eef"} == {r.step for r in records}
+    # the geometry is drawn in those frames
+    assert "CoordinateFrame:frame" in rec.components[f"{E.SCENE_ROOT}/visual_geometries/cube/boxes"]
 
 
 def test_which_geoms_are_drawn():
@@ -395,16 +403,18 @@ def test_only_bodies_that_moved_get_a_new_pose(env):
     scene = SceneLogger(env.model, E.SCENE_ROOT)
     buffer = ColumnBuffer()
     xpos, xquat = env.data.xpos.copy(), env.data.xquat.copy()
-    scene.add_poses(buffer, 0, 0.0, xpos, xquat)
-    assert len(buffer) == len(scene.moving_bodies) == 2  # cube and eef; world and table are welded
-    scene.add_poses(buffer, 1, 0.1, xpos, xquat)
-    assert len(buffer) == 2  # nothing moved
+
+    def moved(step):
+        scene.add_poses(buffer, step, 0.1 * step, xpos, xquat)
+        rows = buffer.rows(E.BODY_POSES, TRANSFORM)
+        return [frame for s, _, (_, _, frame) in rows if s == step]
+
+    assert moved(0) == ["body/cube", "body/eef"] and len(scene.moving_bodies) == 2  # world, table welded
+    assert moved(1) == []  # nothing moved: no row at all
     xpos[env.model.body("cube").id, 2] += 0.5 * POSE_TOLERANCE  # jitter below the tolerance
-    scene.add_poses(buffer, 2, 0.2, xpos, xquat)
-    assert len(buffer) == 2
+    assert moved(2) == []
     xpos[env.model.body("cube").id, 2] += 0.6 * POSE_TOLERANCE  # now 1.1x from the logged pose
-    scene.add_poses(buffer, 3, 0.3, xpos, xquat)
-    assert len(buffer) == 3
+    assert moved(3) == ["body/cube"]
 
 
 def test_metadata_outcome_and_events(recorded, records):
@@ -485,8 +495,7 @@ def test_runner_episodes_on_the_tabletop_match_the_file(tmp_path):
         moving = SceneLogger(model, E.SCENE_ROOT).moving_bodies
         assert len(moving) > 5  # arm links, fingers, objects
         for b in moving:
-            entity = f"{E.SCENE_ROOT}/bodies/{model.body(b).name}"
-            held = rec.body_translations[entity]
+            held = rec.body_translations[model.body(b).name]
             np.testing.assert_allclose(held, [r.body_xpos[b] for r in records], atol=POSE_TOLERANCE)
     first, second = files[0][1], files[1][1]
     assert first.result.outcome == "success"

@@ -35,10 +35,11 @@ def _columns(kind: str, rows: list):
         return rr.VideoStream.columns(sample=[sample for sample, _ in rows])
     if kind == SEGMENT:  # rows: (2, 3) arrays, one line strip per step
         return rr.LineStrips3D.columns(strips=rows).partition([1] * len(rows))
-    if kind == TRANSFORM:  # rows: (translation (3,), quaternion xyzw (4,))
-        translations, quaternions = zip(*rows, strict=True)
+    if kind == TRANSFORM:  # rows: (translation (3,), quaternion xyzw (4,), frame name), one per body
+        # one row per body: the viewer does not resolve a batch of child frames in one row
+        translations, quaternions, frames = zip(*rows, strict=True)
         return rr.Transform3D.columns(
-            translation=np.asarray(translations), quaternion=np.asarray(quaternions)
+            translation=np.asarray(translations), quaternion=np.asarray(quaternions), child_frame=list(frames)
         )
     if kind == TEXT:  # rows: (text, level)
         texts, levels = zip(*rows, strict=True)
@@ -61,6 +62,11 @@ class ColumnBuffer:
         steps.append(step)
         times.append(sim_time)
         rows.append(value)
+
+    def rows(self, entity: str, kind: str) -> list[tuple[int, float, object]]:
+        """The buffered (step, sim time, value) rows of one entity and kind."""
+        steps, times, values = self._rows.get((entity, kind), ([], [], []))
+        return list(zip(steps, times, values, strict=True))
 
     def __len__(self) -> int:
         return sum(len(steps) for steps, _, _ in self._rows.values())

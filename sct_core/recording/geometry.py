@@ -26,6 +26,15 @@ SHAPES = {  # primitive geom type -> entity name of the batch
 SOLID = rr.components.FillMode.Solid
 
 
+BODY_FRAME_PREFIX = "body/"
+
+
+def body_frame(name: str) -> str:
+    """The named transform frame of a body: its geometry is drawn in it, and one entity of
+    batched transforms places every body frame (see `scene.py`)."""
+    return f"{BODY_FRAME_PREFIX}{name}"
+
+
 def body_name(model: mujoco.MjModel, body: int) -> str:
     return model.body(body).name or f"body_{body}"  # the loader's naming
 
@@ -116,7 +125,7 @@ def log_body_geometry(rec: rr.RecordingStream, logger: MJCFLogger, body: int) ->
     """Log the static geometry of one body; returns the entity paths written."""
     model, paths = logger.model, logger.paths
     name = body_name(model, body)
-    frame = rr.CoordinateFrame(paths.body_frame(name))
+    frame = rr.CoordinateFrame(body_frame(name))
     root = f"{paths.visual_root}/{name}"
     written = []
     by_shape: dict[int, list[int]] = {}

@@ -20,6 +20,7 @@ import pyarrow as pa
 from rerun.chunk import RrdReader
 
 from sct_core.recording import entities as E
+from sct_core.recording.geometry import BODY_FRAME_PREFIX
 from sct_core.recording.video import codec_name, decode_samples
 
 
@@ -46,8 +47,8 @@ class Recording:
     images: dict[str, dict[int, bytes]]  # image entity -> step -> JPEG bytes
     videos: dict[str, tuple[str, dict[int, bytes]]]  # video entity -> (codec, step -> sample)
     paths: dict[str, np.ndarray]  # path entity -> (N, 3): the end point logged at each step
-    body_translations: dict[str, np.ndarray]  # moving body entity -> (N, 3), held between changes
-    body_quaternions: dict[str, np.ndarray]  # moving body entity -> (N, 4) wxyz, held likewise
+    body_translations: dict[str, np.ndarray]  # body name -> (N, 3), held between changes
+    body_quaternions: dict[str, np.ndarray]  # body name -> (N, 4) wxyz, held likewise
     events: tuple[Event, ...]
     components: dict[str, frozenset[str]]  # every entity -> the components logged to it
 
@@ -201,6 +202,26 @@ def _hold(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def _body_poses(rows: list[Row], index: dict[int, int]):
+    """Body name -> (N, 3) translations and (N, 4) wxyz quaternions from the pose rows (one per
+    body and step where it moved), held between the steps a body moved."""
+    n = len(index)
+    translations: dict[str, np.ndarray] = {}
+    quaternions: dict[str, np.ndarray] = {}
+    for step, _, _, values in sorted(rows, key=lambda r: (r[0], r[1])):
+        if step not in index or "Transform3D:child_frame" not in values:
+            continue
+        name = values["Transform3D:child_frame"][0].as_py().removeprefix(BODY_FRAME_PREFIX)
+        if name not in translations:
+            translations[name], quaternions[name] = np.full((n, 3), np.nan), np.full((n, 4), np.nan)
+        translations[name][index[step]] = _first(values["Transform3D:translation"])
+        quaternions[name][index[step]] = np.roll(_first(values["Transform3D:quaternion"]), 1)  # xyzw -> wxyz
+    return (
+        {k: _hold(v) for k, v in translations.items()},
+        {k: _hold(v) for k, v in quaternions.items()},
+    )
+
+
 def blueprint_views(path: str | Path) -> list[tuple[str, str]]:
     """(view class, origin entity) of every view in the file's default blueprint."""
     reader = RrdReader(Path(path))
@@ -254,12 +275,7 @@ def read_recording(path: str | Path) -> Recording:
         entity: aligned(entity, "LineStrips3D:strips", 3, lambda v: np.asarray(v[0].as_py()[-1]))
         for entity in E.PATH_COLORS
     }
-    body_root = f"{E.SCENE_ROOT}/bodies/"
-    bodies = [e for e in temporal if e.startswith(body_root)]
-    translations = {e: _hold(aligned(e, "Transform3D:translation", 3)) for e in bodies}
-    quaternions = {  # stored xyzw, returned wxyz like MuJoCo
-        e: _hold(aligned(e, "Transform3D:quaternion", 4, lambda v: np.roll(_first(v), 1))) for e in bodies
-    }
+    translations, quaternions = _body_poses(rows.get(E.BODY_POSES, []), index)
     events = tuple(
         Event(step, str(values["TextLog:level"][0].as_py()), str(values["TextLog:text"][0].as_py()))
         for step, _, _, values in sorted(rows.get(E.EVENTS, []), key=lambda r: (r[0], r[1]))

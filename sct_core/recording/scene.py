@@ -1,5 +1,13 @@
 """MuJoCo scene -> Rerun: geometry once, then only the transforms of bodies that move.
 
+Every body's geometry is drawn in a named frame (`geometry.body_frame`), and one entity,
+`{prefix}/body_poses`, places all of them with one `Transform3D` row per body and time
+(`child_frame` = the body's frame): welded bodies once when the episode starts, moving ones at
+each step where they moved. One entity instead of one per body saves a chunk (its schema and
+manifest entry, ~3 KB) per body in every file. (Static rows would not do for the welded ones:
+an entity keeps one static value per component; nor does one row with a batch of frames,
+which rerun 0.41's viewer does not resolve.)
+
 Geometry: see `geometry.py` (primitives batched per body, meshes and textured planes through
 rerun-loader-mjcf, tested with mujoco 3.17 and rerun 0.41). So that a LIBERO scene (4096²
 textures, ~300k mesh faces) does not put ~16 MB into every episode file, textures are shrunk to
@@ -16,7 +24,13 @@ import rerun as rr
 from rerun_loader_mjcf import MJCFLogger
 
 from sct_core.recording.columns import TRANSFORM, ColumnBuffer
-from sct_core.recording.geometry import body_name, log_body_geometry, quat_wxyz_to_xyzw, visual_geoms
+from sct_core.recording.geometry import (
+    body_frame,
+    body_name,
+    log_body_geometry,
+    quat_wxyz_to_xyzw,
+    visual_geoms,
+)
 from sct_core.recording.meshes import decimate, face_caps
 
 POSE_TOLERANCE = 1e-5  # 10 µm: the contact jitter of resting objects stays out of the file
@@ -107,15 +121,21 @@ class SceneLogger:
         # bodies that move and carry geometry (each geom is placed by its own body's pose)
         self.moving_bodies = np.flatnonzero((model.body_weldid != 0) & (model.body_geomnum > 0))
         self._last: np.ndarray | None = None  # (moving bodies, 7) poses last buffered
-        self.body_paths = [self._logger.paths.body_path(body_name(model, b)) for b in range(model.nbody)]
+        self.poses_entity = f"{prefix}/body_poses"  # E.BODY_POSES; its parent frame: the scene root's
+        self.frames = [body_frame(body_name(model, b)) for b in range(model.nbody)]
 
     def log_geometry(self, rec: rr.RecordingStream) -> list[str]:
-        """Log every drawn geom once and the model's initial body poses (at the time set on
-        `rec`); returns the geometry entity paths."""
-        written = [e for b in range(self.model.nbody) for e in log_body_geometry(rec, self._logger, b)]
-        data = mujoco.MjData(self.model)
-        mujoco.mj_forward(self.model, data)
-        self._logger.log_data(data, recording=rec)
+        """Log every drawn geom once (static) and the poses of the welded bodies (at step 0; the
+        moving ones come with the steps); returns the geometry entity paths."""
+        m = self.model
+        written = [e for b in range(m.nbody) for e in log_body_geometry(rec, self._logger, b)]
+        data = mujoco.MjData(m)
+        mujoco.mj_forward(m, data)
+        welded = [b for b in range(m.nbody) if m.body_weldid[b] == 0 and visual_geoms(m, b)]
+        buffer = ColumnBuffer()
+        for b in welded:  # at the episode's start time (set on `rec`); held from then on
+            buffer.add(self.poses_entity, TRANSFORM, 0, 0.0, self._pose(data.xpos[b], data.xquat[b], b))
+        buffer.send(rec)
         return written
 
     def view_point(self, camera: str | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -133,6 +153,9 @@ class SceneLogger:
             radius = max(float(np.linalg.norm(points - target, axis=1).max()), 0.5)
             eye = target + radius * np.array([2.0, 0.0, 1.2])
         return eye, target
+
+    def _pose(self, xpos: np.ndarray, xquat: np.ndarray, body: int) -> tuple:
+        return np.asarray(xpos), quat_wxyz_to_xyzw(xquat), self.frames[body]
 
     def reset_poses(self) -> None:
         """Forget the poses logged so far (a new episode logs every moving body again)."""
@@ -157,5 +180,7 @@ class SceneLogger:
             changed = np.any(np.abs(pose - self._last) > POSE_TOLERANCE, axis=1)
             self._last[changed] = pose[changed]  # compare with what the viewer shows
         for k in np.flatnonzero(changed):
-            entity = self.body_paths[self.moving_bodies[k]]
-            buffer.add(entity, TRANSFORM, step, sim_time, (pose[k, :3], pose[k, 3:]))
+            b = self.moving_bodies[k]
+            buffer.add(
+                self.poses_entity, TRANSFORM, step, sim_time, (pose[k, :3], pose[k, 3:], self.frames[b])
+            )

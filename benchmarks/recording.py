@@ -25,7 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rerun.chunk import RrdReader
 from rich.console import Console
 from rich.table import Table
 
@@ -35,6 +34,7 @@ from sct_core.envs.base import TaskSpec, make_env
 from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
 from sct_core.recording import EpisodeRecorder, RecorderConfig, read_recording
+from sct_core.recording.reader import open_rrd
 from sct_core.runner import Episode
 
 
@@ -125,7 +125,7 @@ def run_case(case: Case, suite: str, steps: int, directory: Path) -> dict:
 
 def size_without_cameras(path: Path, directory: Path) -> int:
     """Bytes of the same file with the camera images dropped: what everything else costs."""
-    reader = RrdReader(path)
+    reader = open_rrd(path)
     (entry,) = reader.recordings()
     out = directory / "no_cameras.rrd"
     reader.stream().drop(content="/camera/**").write_rrd(
@@ -152,7 +152,7 @@ GROUPS = (  # entity groups of a file, for the byte breakdown
 def size_by_group(path: Path, directory: Path) -> list[tuple[str, int]]:
     """Bytes per entity group: each group written alone (what it adds to an empty file, its
     part of the chunk manifest included); the blueprint is the rest of the file."""
-    reader = RrdReader(path)
+    reader = open_rrd(path)
     (entry,) = reader.recordings()
     out = directory / "part.rrd"
 
@@ -172,6 +172,7 @@ BOTH = ("agentview", "wrist")
 CASES = (  # the env renders both cameras in every case; the recorder keeps what the case says
     Case("default: agentview 224² AV1 (CRF 38), flush every 10 steps", BOTH, {}),
     Case("default, flush every step", BOTH, {"flush_every": 1}),
+    Case("default, with the chunk manifest (footer)", BOTH, {"footer": True}),
     Case("agentview 224² H.264 (CRF 26)", BOTH, {"image_codec": "h264"}),
     Case("agentview 224² JPEG q75", BOTH, {"image_codec": "jpeg"}),
     Case("agentview + wrist 224² AV1", BOTH, {"cameras": BOTH}),

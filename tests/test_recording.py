@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from rerun.chunk import RrdReader
 
 from sct_core import cli
 from sct_core.envs.base import ActionSpec, TaskSpec
@@ -30,7 +29,7 @@ from sct_core.recording import entities as E
 from sct_core.recording.columns import TRANSFORM, ColumnBuffer
 from sct_core.recording.geometry import geom_rgba, primitive_batch, quat_wxyz_to_xyzw, visual_geoms
 from sct_core.recording.meshes import decimate, face_caps
-from sct_core.recording.reader import blueprint_views, complete_prefix
+from sct_core.recording.reader import blueprint_views, complete_prefix, open_rrd
 from sct_core.recording.recorder import default_cameras, recording_filename
 from sct_core.recording.replay import viewer_command
 from sct_core.recording.scene import POSE_TOLERANCE, SceneLogger, shrink_lossless
@@ -217,7 +216,7 @@ def test_identity_and_default_layout(recorded):
     path, rec = recorded
     assert path.is_file() and path.suffix == ".rrd"
     assert rec.recording_id == "ep-unit" and rec.application_id == E.APP_ID
-    reader = RrdReader(path)
+    reader = open_rrd(path)
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1  # the default layout
     views = set(blueprint_views(path))
     assert {("2D", E.camera_entity("front")), ("2D", E.NEAREST_SUCCESS), ("3D", E.WORLD)} <= views
@@ -344,7 +343,7 @@ def test_scene_geometry_once_and_moving_body_transforms(recorded, records, env):
     # one entity places every body frame, one row per body: welded bodies once, at step 0 (the
     # records start at step 0 too), moving ones at every step where they moved
     rows = []
-    for chunk in RrdReader(path).stream():
+    for chunk in open_rrd(path).stream():
         if chunk.entity_path == f"/{E.BODY_POSES}":
             rb = chunk.to_record_batch()
             frames = [f for (f,) in rb.column("Transform3D:child_frame").to_pylist()]
@@ -623,10 +622,36 @@ def test_camera_subset_and_image_size(env, records, tmp_path):
         record_episode(env, records[:1], tmp_path, cameras=("top",))
 
 
+def test_finished_files_have_no_chunk_manifest_unless_asked(env, records, tmp_path):
+    lean = record_episode(env, records, tmp_path / "lean").path
+    with pytest.raises(RuntimeError, match="without footer"):
+        open_rrd(lean).store()  # random access needs the manifest ...
+    assert read_recording(lean).num_steps == len(records)  # ... reading back does not
+    full = record_episode(env, records, tmp_path / "full", footer=True).path
+    assert len(list(open_rrd(full).store().stream())) > 0
+    assert read_recording(full).num_steps == len(records)
+    assert lean.stat().st_size < 0.8 * full.stat().st_size
+
+
+def test_saving_without_a_manifest_is_quiet():
+    # rerun warns on every footerless save unless RUST_LOG says otherwise; importing sct_core
+    # (before rerun) sets that filter
+    code = (
+        "import sct_core, rerun as rr, tempfile, os\n"
+        "rec = rr.RecordingStream('x', recording_id='r', send_properties=False)\n"
+        "rec.save(os.path.join(tempfile.mkdtemp(), 'f.rrd'), write_footer=False)\n"
+        "rec.flush(); rec.disconnect()\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "write_footer" not in out.stderr
+
+
 def test_texture_shrunk_in_the_file(recorded):
     path, _ = recorded
     fmt = None
-    for chunk in RrdReader(path).stream():
+    for chunk in open_rrd(path).stream():
         if chunk.entity_path == f"/{E.SCENE_ROOT}/visual_geometries/world/floor":
             rb = chunk.to_record_batch()
             if "Mesh3D:albedo_texture_format" in rb.schema.names:
@@ -709,7 +734,7 @@ def test_scene_mesh_budget_in_the_file(tmp_path):
     recorder = record_episode(env, [], tmp_path, end=False, max_mesh_faces=100)
     recorder.close()
     logged = None
-    for chunk in RrdReader(recorder.path).stream():
+    for chunk in open_rrd(recorder.path).stream():
         rb = chunk.to_record_batch()
         if chunk.entity_path.endswith("/rock/rock") and "Mesh3D:triangle_indices" in rb.schema.names:
             logged = len(rb.column("Mesh3D:triangle_indices")[0].values)

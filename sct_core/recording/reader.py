@@ -115,11 +115,17 @@ def complete_prefix(path: Path) -> int:
     return offset
 
 
-def _read_chunks(path: Path):
-    with warnings.catch_warnings():  # an interrupted file has no footer: expected, not news
+def open_rrd(path: str | Path) -> RrdReader:
+    """`RrdReader` of an episode file, quiet about the missing footer (finished files are written
+    without one, interrupted ones never got one: `RecorderConfig.footer`)."""
+    with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*no footer.*")
-        reader = RrdReader(path)
-        return reader.recordings(), list(reader.stream())
+        return RrdReader(Path(path))
+
+
+def _read_chunks(path: Path):
+    reader = open_rrd(path)
+    return reader.recordings(), list(reader.stream())
 
 
 def _chunks(path: Path):
@@ -224,7 +230,7 @@ def _body_poses(rows: list[Row], index: dict[int, int]):
 
 def blueprint_views(path: str | Path) -> list[tuple[str, str]]:
     """(view class, origin entity) of every view in the file's default blueprint."""
-    reader = RrdReader(Path(path))
+    reader = open_rrd(path)
     stores = reader.blueprints()
     if not stores:
         return []

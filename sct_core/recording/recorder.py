@@ -62,6 +62,10 @@ class RecorderConfig:
         rendered). Images are most of a file's size (see docs/recording.md).
     flush_every: write buffered steps to disk every this many steps; `kill -9` loses at most the
         steps since the last flush (1: none), smaller values cost more time per step.
+    footer: keep rerun's chunk manifest (the file footer) in the finished file. It costs ~2.4 KB
+        per chunk, about a third of a 300-step episode file, and only random access needs it
+        (`RrdReader.store()`, `LazyStore`); the viewer, `vla-sct replay` and
+        `RrdReader(path).stream()` read files without it. `rerun rrd optimize F -o G` adds one.
     scene: log the MuJoCo geometry and per-step body transforms.
     max_texture: textures are shrunk to at most this many pixels per side in the recording.
     max_mesh_faces: meshes are decimated to at most this many faces in all (a LIBERO scene has
@@ -77,6 +81,7 @@ class RecorderConfig:
     jpeg_quality: int = 75
     max_image_side: int | None = None
     flush_every: int = 10
+    footer: bool = False
     scene: bool = True
     max_texture: int = 256
     max_mesh_faces: int = 30_000
@@ -299,7 +304,7 @@ class EpisodeRecorder:
             path.unlink(missing_ok=True)
             self.path = None
             return
-        compact(path, self._blueprint)
+        compact(path, self._blueprint, footer=self.config.footer)
 
     def close(self) -> None:
         """Stop recording the current episode (keeping what was written)."""
@@ -322,9 +327,10 @@ class EpisodeRecorder:
         self._scene = None
 
 
-def compact(path: Path, blueprint: rrb.Blueprint) -> None:
+def compact(path: Path, blueprint: rrb.Blueprint, footer: bool = False) -> None:
     """Merge the many small per-flush chunks of `path` into large ones and add the default
-    blueprint; written to a temporary file that atomically replaces `path`."""
+    blueprint (and the chunk manifest if `footer`); written to a temporary file that atomically
+    replaces `path`."""
     path = Path(path)
     reader = RrdReader(path)
     (entry,) = reader.recordings()
@@ -333,7 +339,7 @@ def compact(path: Path, blueprint: rrb.Blueprint) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
     try:
-        rec.save(tmp, default_blueprint=blueprint)
+        rec.save(tmp, default_blueprint=blueprint, write_footer=footer)
         rec.send_chunks(store)
         rec.flush()
         rec.disconnect()

@@ -123,20 +123,38 @@ def run_case(case: Case, suite: str, steps: int, directory: Path) -> dict:
     }
 
 
-def size_without_cameras(path: Path, directory: Path) -> int:
-    """Bytes of the same file with the camera images dropped: what everything else costs."""
+def written_size(path: Path, out: Path, keep=None, drop=None, footer: bool = False) -> int:
+    """Bytes of `path`'s recording (no blueprint) rewritten with only the entities `keep` or
+    without `drop` (rerun path filters), with or without the chunk manifest like the recorder."""
+    import rerun as rr
+
     reader = open_rrd(path)
     (entry,) = reader.recordings()
-    out = directory / "no_cameras.rrd"
-    reader.stream().drop(content="/camera/**").write_rrd(
-        out, application_id=entry.application_id, recording_id=entry.recording_id
-    )
+    stream = reader.stream()
+    stream = stream.filter(content=keep) if keep is not None else stream
+    stream = stream.drop(content=drop) if drop is not None else stream
+    rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id, send_properties=False)
+    rec.save(out, write_footer=footer)
+    rec.send_chunks(stream.collect())
+    rec.flush()
+    rec.disconnect()
     return out.stat().st_size
+
+
+def size_without_cameras(path: Path, directory: Path) -> int:
+    """Bytes of the same file with the camera images dropped: what everything else costs."""
+    return written_size(path, directory / "no_cameras.rrd", drop="/camera/**") + blueprint_size(
+        path, directory
+    )
+
+
+def blueprint_size(path: Path, directory: Path) -> int:
+    return path.stat().st_size - written_size(path, directory / "all.rrd", keep="/**")
 
 
 GROUPS = (  # entity groups of a file, for the byte breakdown
     ("camera images", "/camera/**"),
-    ("body transforms (one batched entity)", "/world/scene/body_poses/**"),
+    ("body transforms (one entity, a row per moved body)", "/world/scene/body_poses/**"),
     ("scene geometry", "/world/scene/visual_geometries/**"),
     ("both 3-D paths", "/world/paths/**"),
     ("action series", "/actions/**"),
@@ -150,21 +168,12 @@ GROUPS = (  # entity groups of a file, for the byte breakdown
 
 
 def size_by_group(path: Path, directory: Path) -> list[tuple[str, int]]:
-    """Bytes per entity group: each group written alone (what it adds to an empty file, its
-    part of the chunk manifest included); the blueprint is the rest of the file."""
-    reader = open_rrd(path)
-    (entry,) = reader.recordings()
+    """Bytes per entity group: each group written alone, as the recorder writes (no chunk
+    manifest), minus an empty file; the blueprint is the rest of the file."""
     out = directory / "part.rrd"
-
-    def size(content) -> int:
-        reader.stream().filter(content=content).write_rrd(
-            out, application_id=entry.application_id, recording_id=entry.recording_id
-        )
-        return out.stat().st_size
-
-    empty = size("/no/such/entity")
-    rows = [(label, size(content) - empty) for label, content in GROUPS]
-    rows.append(("default blueprint", path.stat().st_size - size("/**")))
+    empty = written_size(path, out, keep="/no/such/entity")
+    rows = [(label, written_size(path, out, keep=content) - empty) for label, content in GROUPS]
+    rows.append(("default blueprint", blueprint_size(path, directory)))
     return rows
 
 

@@ -16,6 +16,7 @@ import os
 from dataclasses import dataclass
 from fractions import Fraction
 
+import cv2
 import numpy as np
 import rerun as rr
 
@@ -95,7 +96,10 @@ class VideoEncoder:
                 f"frames must be uint8 ({self.height}, {self.width}, 3) like the first,"
                 f" got {img.dtype} {img.shape}"
             )
-        frame = self._frame_type.from_ndarray(img, format="rgb24").reformat(format="yuv420p")
+        if self.width % 2 == 0 and self.height % 2 == 0:  # OpenCV's conversion: half swscale's time
+            frame = self._frame_type.from_ndarray(cv2.cvtColor(img, cv2.COLOR_RGB2YUV_I420), format="yuv420p")
+        else:
+            frame = self._frame_type.from_ndarray(img, format="rgb24").reformat(format="yuv420p")
         frame.pts = self._pts
         self._pts += 1
         packets = self._ctx.encode(frame)

@@ -30,7 +30,7 @@ class VideoCodecSpec:
     decoder: str  # FFmpeg decoder name (reading back)
     rerun: rr.VideoCodec
     max_crf: int
-    default_crf: int  # about the error of JPEG quality 75 on our renders
+    default_crf: int  # a little less error than JPEG quality 75 on our renders
     options: dict[str, str]  # encoder options besides the CRF
 
 
@@ -42,7 +42,7 @@ VIDEO_CODECS = {
         "libdav1d",
         rr.VideoCodec.AV1,
         63,
-        38,
+        42,
         {"preset": "10", "svtav1-params": "pred-struct=1:lookahead=0:lp=1"},
     ),
     "h264": VideoCodecSpec(

@@ -23,6 +23,7 @@ from sct_core.evaluation.commands import eval_main, parse_values, resolve_param,
 from sct_core.evaluation.results import ResultsStore
 from sct_core.evaluation.tables import aggregate, detail_table, table1, wilson_interval
 from sct_core.memory import ExperienceMemory
+from sct_core.recording import read_recording
 
 # Small but real: one spatial task, 3 evaluated init states, 1 warm-up episode, rounds of 2 so that
 # the memory merges between rounds matter, a step cap to keep episodes short.
@@ -85,12 +86,14 @@ def test_two_workers_give_identical_results_and_record_failures(reference, tmp_p
     argv = [*SMALL, "--modules", "ablation", "--workers", "2", "--out", str(tmp_path / "o")]
     argv += ["--save-memory", str(tmp_path / "m.npz")]
     argv[argv.index("--record") + 1] = "failures"
-    assert eval_main([*argv, "--record-dir", str(rec)]) == 0
-    assert episodes(tmp_path / "o") == episodes(reference)
+    assert eval_main([*argv, "--record-dir", str(rec), "--record-codec", "jpeg"]) == 0
+    assert episodes(tmp_path / "o") == episodes(reference)  # the codec is not part of the result
     assert ExperienceMemory.load(tmp_path / "m.npz") == ExperienceMemory.load(reference / "m.npz")
     failures = [e for (r, _), e in episodes(reference).items() if r != "warmup" and e["outcome"] != "success"]
     files = sorted(rec.glob("*.rrd"))
     assert len(files) == len(failures) > 0  # one kept file per failed episode, none for successes
+    stored = read_recording(files[0]).components["camera/agentview"]
+    assert "EncodedImage:blob" in stored and "VideoStream:sample" not in stored  # --record-codec jpeg
 
 
 @pytest.mark.slow

@@ -87,6 +87,9 @@ class EvalConfig:
     """Rerun recording of evaluation episodes."""
     record_dir: Path = Path("recordings")
     """Folder for the .rrd files."""
+    record_codec: Literal["av1", "h264", "jpeg"] = "av1"
+    """How recorded camera frames are stored (av1: smallest, decoded by the Rerun viewer itself;
+    h264: a native viewer needs ffmpeg; jpeg: an image per step, ~2x the file)."""
     image_size: int = 224
     """Camera image size of the env."""
     cameras: tuple[str, ...] = ("agentview", "wrist")
@@ -163,6 +166,7 @@ def _jobs(
         max_steps=cfg.max_steps,
         record=record,
         record_dir=str(cfg.record_dir),
+        record_codec=cfg.record_codec,
     )
     return [
         EpisodeJob(
@@ -202,7 +206,17 @@ def _copy(memory: ExperienceMemory) -> ExperienceMemory:
 
 
 # Fields that only change how fast or where results are produced, not what they are.
-_NOT_DEFINING = ("workers", "backend", "ray_address", "out", "record", "record_dir", "save_memory", "sct")
+_NOT_DEFINING = (
+    "workers",
+    "backend",
+    "ray_address",
+    "out",
+    "record",
+    "record_dir",
+    "record_codec",
+    "save_memory",
+    "sct",
+)
 
 
 def _settings(cfg: EvalConfig, rows: list[tuple[str, SCTConfig, dict]]) -> dict:

@@ -45,6 +45,7 @@ class EpisodeJob:
     max_steps: int | None = None
     record: str = "none"  # all | failures | none
     record_dir: str = "recordings"
+    record_codec: str = "av1"  # camera frames in the recording: av1 | h264 | jpeg
 
     @property
     def task_key(self) -> str:
@@ -81,7 +82,7 @@ def _policy(job: EpisodeJob, env):
 def _recorder(job: EpisodeJob):
     from sct_core.recording import EpisodeRecorder
 
-    return EpisodeRecorder(directory=Path(job.record_dir), mode=job.record)
+    return EpisodeRecorder(directory=Path(job.record_dir), mode=job.record, image_codec=job.record_codec)
 
 
 def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, ExperienceMemory]:

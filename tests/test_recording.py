@@ -799,6 +799,7 @@ def test_replay_summary_reads_the_file(recorded, capsys):
     assert "lift_cube: lift the red cube" in out and "init state 3, seed 11" in out
     assert "outcome       failure after 14 steps" in out and "14 steps (step 0..13" in out
     assert "stop issued" in out and "gate opened" in out and "k=4, tau=0.9" in out
+    assert "cameras       front (AV1 video)" in out
 
 
 def test_replay_summary_of_interrupted_file(env, records, tmp_path, capsys):

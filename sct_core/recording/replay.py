@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
+from sct_core.recording.entities import camera_entity
 from sct_core.recording.reader import Recording, read_recording
 
 
@@ -46,6 +47,14 @@ def _fmt(x: float) -> str:
     return "-" if np.isnan(x) else f"{x:.3f}"
 
 
+def _camera(rec: Recording, name: str) -> str:
+    """`agentview (AV1 video)`: how the camera is stored, as read from the file."""
+    entity = camera_entity(name)
+    if entity in rec.videos:
+        return f"{name} ({rec.videos[entity][0].upper().replace('H264', 'H.264')} video)"
+    return f"{name} (JPEG)" if entity in rec.images else f"{name} (no frames)"
+
+
 def summarize(rec: Recording) -> str:
     """Human-readable summary of one recording."""
     lines = [f"recording {rec.path}", f"  recording id  {rec.recording_id}"]
@@ -56,7 +65,7 @@ def summarize(rec: Recording) -> str:
             f"  task          {meta['suite']} #{task['task_id']} {task['name']}: {task['instruction']}",
             f"  env           {meta['env']}, init state {meta['init_state']}, seed {meta['seed']}",
             f"  protocol      {meta['protocol']}, modules {meta['modules']}",
-            f"  cameras       {', '.join(meta.get('cameras', [])) or '-'}",
+            f"  cameras       {', '.join(_camera(rec, c) for c in meta.get('cameras', [])) or '-'}",
         ]
         if meta.get("config"):
             cfg = ", ".join(f"{k}={v}" for k, v in sorted(meta["config"].items()))

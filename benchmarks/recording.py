@@ -179,7 +179,7 @@ def size_by_group(path: Path, directory: Path) -> list[tuple[str, int]]:
 
 BOTH = ("agentview", "wrist")
 CASES = (  # the env renders both cameras in every case; the recorder keeps what the case says
-    Case("default: agentview 224² AV1 (CRF 42), flush every 10 steps", BOTH, {}),
+    Case("default: agentview 224² AV1 (preset 11, CRF 42), flush every 10 steps", BOTH, {}),
     Case("default, flush every step", BOTH, {"flush_every": 1}),
     Case("default, with the chunk manifest (footer)", BOTH, {"footer": True}),
     Case("agentview 224² H.264 (CRF 26)", BOTH, {"image_codec": "h264"}),

@@ -55,7 +55,7 @@ class RecorderConfig:
         camera (a quarter of the bytes of JPEGs at the same error; the Rerun viewer decodes AV1
         itself, H.264 needs ffmpeg in a native viewer), or `jpeg`, one image per step.
     video_crf: the video codec's constant rate factor (AV1 0-63, H.264 0-51; lower = better;
-        None: the codec's default, AV1 42 / H.264 26, a little less error than JPEG quality 75).
+        None: the codec's default, AV1 42 / H.264 26, about the error of JPEG quality 75).
     keyframe_interval: steps between video keyframes (the viewer seeks from the one before).
     jpeg_quality: JPEG quality (1-100) of success-memory images and of camera images with `jpeg`.
     max_image_side: shrink images so their longer side is at most this many pixels (None: as

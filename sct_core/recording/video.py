@@ -30,12 +30,12 @@ class VideoCodecSpec:
     decoder: str  # FFmpeg decoder name (reading back)
     rerun: rr.VideoCodec
     max_crf: int
-    default_crf: int  # a little less error than JPEG quality 75 on our renders
+    default_crf: int  # about the error of JPEG quality 75 on our renders
     options: dict[str, str]  # encoder options besides the CRF
 
 
 VIDEO_CODECS = {
-    # preset 10 of 0-13: ~1 ms a 224² frame on one core; lp=1 keeps the encoder on the caller's
+    # preset 11 of 0-13: ~0.65 ms a 224² frame on one core; lp=1 keeps the encoder on the caller's
     # core (the env renders on the others); pred-struct=1 is SVT-AV1's low-delay structure
     "av1": VideoCodecSpec(
         "libsvtav1",
@@ -43,7 +43,7 @@ VIDEO_CODECS = {
         rr.VideoCodec.AV1,
         63,
         42,
-        {"preset": "10", "svtav1-params": "pred-struct=1:lookahead=0:lp=1"},
+        {"preset": "11", "svtav1-params": "pred-struct=1:lookahead=0:lp=1"},
     ),
     "h264": VideoCodecSpec(
         "libx264", "h264", rr.VideoCodec.H264, 51, 26, {"preset": "veryfast", "tune": "zerolatency"}

@@ -21,7 +21,7 @@ import viser  # noqa: E402
 
 from app.layout import build_page  # noqa: E402
 from app.session import EpisodeChoice, Session, SessionOptions  # noqa: E402
-from app.view import AppView  # noqa: E402
+from app.view import SCENE_HZ, AppView  # noqa: E402
 from app.wiring import build_recorder, suites_for  # noqa: E402
 from sct_core.config import SCTConfig, with_modules  # noqa: E402
 
@@ -64,6 +64,8 @@ class AppConfig:
     """Add each successful episode to the memory (off: re-runs see the same memory)."""
     modules: Literal["none", "ab", "c", "all"] = "all"
     """SCT modules at start: none, ab (evaluation + perturbation), c (termination), all."""
+    scene_hz: float = SCENE_HZ
+    """3-D view redraws per second while playing (1 keeps software WebGL responsive; GPU browsers: 10)."""
     record: Literal["all", "failures", "none"] = "all"
     """Record episodes to Rerun .rrd files: all, only failures, or none."""
     record_dir: Path = Path("recordings")
@@ -82,6 +84,8 @@ class AppConfig:
             raise ValueError(
                 f"suite must be one of {', '.join(suites)} for --env {self.env}; got {self.suite!r}"
             )
+        if not self.scene_hz > 0:
+            raise ValueError(f"scene_hz must be > 0, got {self.scene_hz}")
         if not 0 <= self.port <= 65535:
             raise ValueError(f"port must be in [0, 65535], got {self.port}")
         if self.policy == "remote" and not self.url:
@@ -102,7 +106,7 @@ def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
     choice = EpisodeChoice(cfg.suite, cfg.task, cfg.init_state, cfg.seed, cfg.protocol)
     session = Session(options, choice, sct, build_recorder(cfg.record, cfg.record_dir), cfg.record)
     page = build_page(server, session, sct, suites_for(cfg.env), cfg.suite)
-    session.attach(page, AppView(server, page))
+    session.attach(page, AppView(server, page, cfg.scene_hz))
     session.open()
     return session
 

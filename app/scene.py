@@ -91,6 +91,7 @@ class SceneView:
         self.server.scene.reset()
         self.server.scene.set_up_direction("+z")
         self.mujoco = ViserMujocoScene(self.server, model, num_envs=1)
+        self._light_rendering()
         # Our overlays are in world coordinates: the scene must not follow a robot link.
         self.mujoco.camera_tracking_enabled = False
         if robosuite:
@@ -106,6 +107,13 @@ class SceneView:
         self._set_camera(model, data)
         self._add_overlays()
         return True
+
+    def _light_rendering(self) -> None:
+        """Lighting a browser without a GPU can draw: under software WebGL, viser's cascaded shadow
+        maps and mjviser's image-based lighting took most of each frame, and those frames hold up
+        the page's input handling (docs/app.md, "Latency"). viser's default lights stay, unshadowed."""
+        self.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.server.scene.configure_environment_map(None)
 
     def _set_camera(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         position, look_at = (tuple(float(x) for x in v) for v in camera_pose(model, data))

@@ -3,7 +3,9 @@ plot updates, and nothing else (no physics, no policy)."""
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 
 import viser
 
@@ -13,11 +15,29 @@ from app.scene import SceneView
 from sct_core.envs.base import Env
 from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
 
-# The browser, not physics, is the bottleneck (software WebGL on a small machine): while playing,
-# the page is redrawn at most this often with the latest step, however fast the episode runs.
-# Single steps, pauses and episode ends always draw (`flush`). Plots resend whole series: rarer.
-DRAW_INTERVAL_S = 0.1
+# While playing, the page gets the latest step at most this often (single steps, pauses and
+# episode ends always draw everything: `flush`). The 3-D scene is the expensive part: each scene
+# update makes viser's client render frames for the next 250 ms, and under software WebGL those
+# frames hold the page's main thread, so key presses and clicks wait (docs/app.md, "Latency").
+# Gauges and the camera image alone render no 3-D frame, so they keep a faster pace; the scene's
+# rate is `--scene-hz`. Plots resend whole series: rarer.
+SCENE_HZ = 1.0
+GUI_INTERVAL_S = 0.1
 PLOT_INTERVAL_S = 0.5
+
+
+class Throttle:
+    """True from `ready(now)` at most once per `interval` seconds (the clock is passed in)."""
+
+    def __init__(self, interval: float):
+        self.interval = float(interval)
+        self._last = -math.inf
+
+    def ready(self, now: float) -> bool:
+        if now - self._last < self.interval:
+            return False
+        self._last = now
+        return True
 
 
 LEGEND = (
@@ -43,17 +63,36 @@ def outcome_line(result: EpisodeResult) -> str:
 class AppView:
     """Created once per server; the session calls it (through the runner) under its lock."""
 
-    def __init__(self, server: viser.ViserServer, page: Page):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        page: Page,
+        scene_hz: float = SCENE_HZ,
+        clock: Callable[[], float] = time.perf_counter,
+    ):
         self.server = server
+        self.clock = clock
         self.page = page
         self.scene = SceneView(server)
         self.history = History()
         self.meta: EpisodeMeta | None = None
         self.max_steps = 1
         self.headline = "no episode yet"
-        self._pending: StepRecord | None = None
-        self._last_draw = 0.0
-        self._last_plot = 0.0
+        self._scene_due: StepRecord | None = None  # the latest step not yet in the 3-D scene
+        self._gui_due: StepRecord | None = None  # ... not yet in the gauges and images
+        self._plots_due = False
+        self._throttles = {
+            "scene": Throttle(math.inf),
+            "gui": Throttle(GUI_INTERVAL_S),
+            "plots": Throttle(PLOT_INTERVAL_S),
+        }
+        self.set_scene_hz(scene_hz)
+
+    def set_scene_hz(self, hz: float) -> None:
+        """3-D scene updates per second while playing (from the next step)."""
+        if not hz > 0:
+            raise ValueError(f"scene redraws per second must be > 0, got {hz}")
+        self._throttles["scene"].interval = 1.0 / hz
 
     # -- EpisodeObserver ------------------------------------------------------------------------
 
@@ -61,7 +100,8 @@ class AppView:
         self.meta = meta
         self.max_steps = int(meta.task.max_steps)
         self.history = History()
-        self._pending = None
+        self._scene_due = self._gui_due = None
+        self._plots_due = False
         if not self.scene.ensure_model(env.model, env.data, robosuite=meta.env == "libero"):
             self.scene.clear_overlays()
         self.headline = f"{meta.suite} task {meta.task.task_id} · init {meta.init_state} · seed {meta.seed}"
@@ -77,30 +117,34 @@ class AppView:
 
     def on_step(self, record: StepRecord) -> None:
         self.history.add(record)
-        self._pending = record
-        if time.perf_counter() - self._last_draw >= DRAW_INTERVAL_S:
-            self.flush()
+        self._scene_due = self._gui_due = record
+        self._plots_due = True
+        now = self.clock()
+        self._draw(*(self._throttles[part].ready(now) for part in ("scene", "gui", "plots")))
 
     def flush(self, plots: bool = False) -> None:
-        """Draw the latest step now if it is not on the page yet (and the plots when asked)."""
-        record, self._pending = self._pending, None
-        if record is None:
-            if plots:
-                self.page.plots.update(self.history)
-            return
-        self._last_draw = time.perf_counter()
-        with self.server.atomic():
-            self.scene.update_bodies(record.body_xpos, record.body_xquat)
-            self.scene.update_paths(self.history.path(), self.history.bare_path(), self.history.perturbed)
-            self.scene.mark_gate(self.history.gate_open_pos, self.history.gate_open_step or 0)
-            self.scene.show_actions(
-                record.eef_pos, record.original_action, record.lwme.mean if record.lwme else None
-            )
-            self.page.gauges.update(record, self.max_steps, self.history.gate_open_step)
-            self.page.images.update(record.images, record.termination)
-            if plots or self._last_draw - self._last_plot >= PLOT_INTERVAL_S:
-                self.page.plots.update(self.history)
-                self._last_plot = self._last_draw
+        """Draw what the page does not show yet now (the plots too when asked)."""
+        self._draw(scene=True, gui=True, plots=plots)
+
+    def _draw(self, scene: bool, gui: bool, plots: bool) -> None:
+        # Separate batches: one without scene messages renders no 3-D frame in the browser.
+        if scene and self._scene_due is not None:
+            record, self._scene_due = self._scene_due, None
+            with self.server.atomic():
+                self.scene.update_bodies(record.body_xpos, record.body_xquat)
+                self.scene.update_paths(self.history.path(), self.history.bare_path(), self.history.perturbed)
+                self.scene.mark_gate(self.history.gate_open_pos, self.history.gate_open_step or 0)
+                self.scene.show_actions(
+                    record.eef_pos, record.original_action, record.lwme.mean if record.lwme else None
+                )
+        if gui and self._gui_due is not None:
+            record, self._gui_due = self._gui_due, None
+            with self.server.atomic():
+                self.page.gauges.update(record, self.max_steps, self.history.gate_open_step)
+                self.page.images.update(record.images, record.termination)
+        if plots and self._plots_due:
+            self._plots_due = False
+            self.page.plots.update(self.history)
 
     def on_episode_end(self, result: EpisodeResult) -> None:
         self.flush(plots=True)

@@ -1,7 +1,8 @@
 """Benchmark of the live app: steps/s while playing at full speed, without a browser and with a
-headless Chromium connected (measured side by side in one run), and slider-to-effect latency.
+headless Chromium connected (measured side by side in one run), and slider-to-effect latency at
+several 3-D redraw rates (`--scene-hz`), side by side on the same page.
 
-    .venv/bin/python benchmarks/app.py [--seconds 15] [--repeats 5]
+    .venv/bin/python benchmarks/app.py [--seconds 15] [--repeats 5] [--scene-hz 1 2 10]
 
 Targets (issue 6): >= 20 steps/s with a browser connected; slider-to-effect < 0.5 s. The latency
 is measured from the key press on the quality-threshold slider in Chromium to (a) the new value in
@@ -12,9 +13,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import random
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -25,6 +28,15 @@ from app.headless import open_page  # noqa: E402
 from app.main import AppConfig, serve  # noqa: E402
 from app.session import Session  # noqa: E402
 from sct_core.config import TUNABLES  # noqa: E402
+
+# The page notes when a key reaches it (capture phase: before the slider's own handler).
+KEYDOWN_CLOCK = "document.addEventListener('keydown', () => { window.__keydown = Date.now(); }, true)"
+MEASURES = {
+    "roundtrip": "Playwright press() -> session config",
+    "event": "browser keydown -> session config",
+    "effect": "browser keydown -> first StepRecord with it",
+    "server": "server-side slider callback -> first StepRecord with it",
+}
 
 
 def play_for(session: Session, seconds: float) -> tuple[int, float]:
@@ -40,54 +52,78 @@ def play_for(session: Session, seconds: float) -> tuple[int, float]:
     return session.steps_run - start_steps, time.perf_counter() - t0
 
 
-def slider_latency(session: Session, page, repeats: int) -> dict[str, list[float]]:
-    """Three clocks per key press on the quality-threshold slider while playing at 20 steps/s:
-    the browser's keydown (`Date.now()` in the page, same machine clock as `time.time()`), the new
-    value in the session config, and the first StepRecord carrying it. The Playwright round trip
-    (press call to config) is also kept: under load it is dominated by the renderer being busy."""
-    page.get_by_role("tab", name="SCT knobs").click(no_wait_after=True, timeout=120_000)
-    page.evaluate("document.addEventListener('keydown', () => { window.__keydown = Date.now(); }, true)")
+class Arrival(threading.Thread):
+    """Waits, on its own thread, for a new quality threshold in the session config and then for the
+    first StepRecord carrying it, and keeps both wall times. Its own thread because Playwright's
+    press() returns only after the page has handled the key release as well: timing from the
+    calling thread would add that to every number."""
+
+    def __init__(self, session: Session, old: float):
+        super().__init__(daemon=True)
+        self.session, self.old = session, old
+        self.config_at = self.effect_at = None
+
+    def run(self) -> None:
+        s = self.session
+        while s.config.quality_threshold == self.old:
+            time.sleep(0.0005)
+        self.config_at = time.time()
+        new = s.config.quality_threshold
+        while not (s.episode.records and s.episode.records[-1].quality_threshold == new):
+            if s.episode.done:
+                s.play()
+            time.sleep(0.0005)
+        self.effect_at = time.time()
+
+    def wait(self, timeout: float = 120.0) -> Arrival:
+        self.join(timeout)
+        if self.effect_at is None:
+            raise TimeoutError(f"no StepRecord with the new threshold after {timeout} s")
+        return self
+
+
+def keep_playing(session: Session, rng: random.Random) -> None:
+    """Play on, then wait a random 0.3-0.8 s so key presses do not lock to the redraw rhythm."""
+    if not session.playing:
+        session.play()
+    time.sleep(rng.uniform(0.3, 0.8))
+
+
+def slider_latency(session: Session, page, repeats: int, scene_hz: float) -> dict[str, list[float]]:
+    """Key presses on the quality-threshold slider while playing at 20 steps/s, with the 3-D view
+    redrawn `scene_hz` times a second. Clocks: the page's keydown (`Date.now()`, the same machine
+    clock as `time.time()`), the new value in the session config, the first StepRecord carrying it,
+    and the start of Playwright's press() (what a user feels: it includes the wait for a busy
+    renderer to take the key at all)."""
+    session.view.set_scene_hz(scene_hz)
     slider = page.get_by_role("slider").nth(list(TUNABLES).index("quality_threshold"))
     slider.focus()
-    out: dict[str, list[float]] = {"event": [], "effect": [], "roundtrip": []}
     session.set_speed(20)
+    rng = random.Random(0)
+    out: dict[str, list[float]] = {key: [] for key in MEASURES}
     for k in range(repeats):
-        if not session.playing:
-            session.play()
-        time.sleep(0.3)
-        old = session.config.quality_threshold
-        t0 = time.perf_counter()
+        keep_playing(session, rng)
+        arrival = Arrival(session, session.config.quality_threshold)
+        arrival.start()
+        pressed = time.time()
         slider.press("ArrowRight" if k % 2 == 0 else "ArrowLeft")
-        while session.config.quality_threshold == old:
-            time.sleep(0.001)
-        arrived_wall, arrived = time.time(), time.perf_counter()
-        new = session.config.quality_threshold
-        while not (session.episode.records and session.episode.records[-1].quality_threshold == new):
-            if session.episode.done:
-                session.play()
-            time.sleep(0.001)
-        effect = time.perf_counter()
+        arrival.wait()
         keydown = page.evaluate("window.__keydown") / 1000.0
-        out["event"].append(arrived_wall - keydown)
-        out["effect"].append(arrived_wall - keydown + effect - arrived)
-        out["roundtrip"].append(arrived - t0)
+        out["roundtrip"].append(arrival.config_at - pressed)
+        out["event"].append(arrival.config_at - keydown)
+        out["effect"].append(arrival.effect_at - keydown)
     # Our side alone: the slider's server-side callback (what a websocket update triggers) to the
     # first StepRecord with the new value, same playing episode.
-    slider_handle = session.page.knobs.sliders["quality_threshold"]
-    out["server"] = []
+    handle = session.page.knobs.sliders["quality_threshold"]
     for k in range(repeats):
-        if not session.playing:
-            session.play()
-        time.sleep(0.3)
-        new = round(slider_handle.value + (0.01 if k % 2 == 0 else -0.01), 2)
-        t0 = time.perf_counter()
-        slider_handle.value = new
-        while not (session.episode.records and session.episode.records[-1].quality_threshold == new):
-            if session.episode.done:
-                session.play()
-            time.sleep(0.001)
-        out["server"].append(time.perf_counter() - t0)
+        keep_playing(session, rng)
+        arrival = Arrival(session, session.config.quality_threshold)
+        arrival.start()
+        t0 = time.time()
+        handle.value = round(handle.value + (0.01 if k % 2 == 0 else -0.01), 2)
+        out["server"].append(arrival.wait().effect_at - t0)
     session.pause()
+    session.wait_idle()
     return out
 
 
@@ -95,7 +131,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=15.0)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--scene-hz", type=float, nargs="+", default=[1.0, 2.0, 10.0])
     args = parser.parse_args()
+    default_hz = AppConfig.scene_hz
     with tempfile.TemporaryDirectory() as tmp:
         cfg = AppConfig(
             port=0, memory=Path(tmp) / "memory.npz", record_dir=Path(tmp) / "rec", warmup_episodes=2
@@ -104,30 +142,37 @@ def main() -> None:
             session.warm_up()
             rows = []
             steps, secs = play_for(session, args.seconds)
-            rows.append(("no browser", steps, secs))
+            rows.append(("no browser", steps, secs, os.getloadavg()[0]))
             with open_page(url) as page:
                 steps, secs = play_for(session, args.seconds)
-                rows.append(("headless Chromium connected", steps, secs))
-                latency = slider_latency(session, page, args.repeats)
+                rows.append(("headless Chromium connected", steps, secs, os.getloadavg()[0]))
+                page.get_by_role("tab", name="SCT knobs").click(no_wait_after=True, timeout=120_000)
+                page.evaluate(KEYDOWN_CLOCK)
+                latency, loads = {}, {}
+                for hz in args.scene_hz:
+                    latency[hz] = slider_latency(session, page, args.repeats, hz)
+                    loads[hz] = os.getloadavg()[0]
+                session.view.set_scene_hz(default_hz)
     print(
-        f"\nembedded spatial task 0, scripted policy, all SCT modules, recording on, {os.cpu_count()} CPUs\n"
+        f"\nembedded spatial task 0, scripted policy, all SCT modules, recording on, {os.cpu_count()} CPUs, "
+        f"3-D redraws at {default_hz:g}/s (the default) while measuring steps/s\n"
     )
-    print("| client | steps | seconds | steps/s |")
-    print("|---|---:|---:|---:|")
-    for name, steps, secs in rows:
-        print(f"| {name} | {steps} | {secs:.1f} | {steps / secs:.1f} |")
-    print(f"| ratio (browser / none) | | | {rows[1][1] / rows[1][2] / (rows[0][1] / rows[0][2]):.2f} |")
-    print(f"\nslider-to-effect latency over {args.repeats} key presses (target < 0.5 s):\n")
-    print("| measure | median s | max s |")
-    print("|---|---:|---:|")
-    names = {
-        "event": "browser keydown -> session config",
-        "effect": "browser keydown -> first StepRecord with it",
-        "roundtrip": "Playwright press() -> session config",
-        "server": "server-side slider callback -> first StepRecord with it",
-    }
-    for key, name in names.items():
-        print(f"| {name} | {statistics.median(latency[key]):.3f} | {max(latency[key]):.3f} |")
+    print("| client | steps | seconds | steps/s | load (1 min) |")
+    print("|---|---:|---:|---:|---:|")
+    for name, steps, secs, load in rows:
+        print(f"| {name} | {steps} | {secs:.1f} | {steps / secs:.1f} | {load:.1f} |")
+    print(f"| ratio (browser / none) | | | {rows[1][1] / rows[1][2] / (rows[0][1] / rows[0][2]):.2f} | |")
+    print(
+        f"\nslider-to-effect latency while playing at 20 steps/s, median / max over {args.repeats} key "
+        "presses, by 3-D redraws per second (target < 0.5 s):\n"
+    )
+    heads = (f"{hz:g}/s" + (" (default)" if hz == default_hz else "") for hz in latency)
+    print("| measure | " + " | ".join(heads) + " |")
+    print("|---|" + "---:|" * len(latency))
+    for key, name in MEASURES.items():
+        cells = (f"{statistics.median(v[key]):.3f} / {max(v[key]):.3f}" for v in latency.values())
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    print("| load (1 min) after | " + " | ".join(f"{loads[hz]:.1f}" for hz in latency) + " |")
     print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 

@@ -18,6 +18,7 @@ from app.history import History
 from app.images import ImagesView, fit
 from app.plots import plot_data
 from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, segment_colors, segments
+from app.view import AppView, Throttle
 from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
 from sct_core.trajectory import TrajectoryScores
 
@@ -220,6 +221,49 @@ def test_images_composite_camera_and_top_matches(server):
     assert "none stored" in view.caption.content
 
 
+def test_throttle_lets_one_call_through_per_interval():
+    t = Throttle(0.5)
+    assert t.ready(10.0) and not t.ready(10.2) and not t.ready(10.49)
+    assert t.ready(10.5) and not t.ready(10.9) and t.ready(11.0)
+
+
+class NoControls:
+    """Controls for a page whose widgets nobody touches: any call is a test failure."""
+
+    def __getattr__(self, name):
+        def call(*args, **kwargs):
+            raise AssertionError(f"unexpected control call {name}")
+
+        return call
+
+
+def test_view_redraws_the_scene_slower_than_the_gauges_while_playing(server, model_data):
+    from app.layout import build_page
+    from sct_core.config import SCTConfig
+
+    m, d = model_data
+    page = build_page(server, NoControls(), SCTConfig(), ("spatial",), "spatial")
+    now = [0.0]
+    view = AppView(server, page, scene_hz=2.0, clock=lambda: now[0])
+    view.scene.ensure_model(m, d)
+    drawn_points = lambda: len(view.scene.executed.points) + 1  # noqa: E731 - segments + 1
+    for step, t in enumerate((0.0, 0.05, 0.15, 0.3, 0.5)):
+        now[0] = t
+        view.on_step(make_record(d, step))
+        # gauges every 0.1 s, the scene every 0.5 s: each shows the latest step it was given
+        expected_gauge = {0: 1, 1: 1, 2: 3, 3: 4, 4: 5}[step]
+        expected_scene = {0: 2, 1: 2, 2: 2, 3: 2, 4: 5}[step]  # one point draws a degenerate pair
+        assert page.gauges.step.value == expected_gauge, step
+        assert drawn_points() == expected_scene, step
+    now[0] = 0.6
+    view.on_step(make_record(d, 5))
+    assert drawn_points() == 5 and page.gauges.step.value == 5  # neither is due yet
+    view.flush()  # pause / single step: everything now
+    assert drawn_points() == 6 and page.gauges.step.value == 6
+    with pytest.raises(ValueError, match="> 0"):
+        view.set_scene_hz(0)
+
+
 # -- the real app: embedded benchmark, scripted policy, SCT controller, runner, recorder -------
 
 
@@ -344,6 +388,8 @@ def test_app_config_rejects_bad_flags_with_a_clear_message():
         AppConfig(policy="openvla")
     with pytest.raises(ValueError, match="port must be in"):
         AppConfig(port=70000)
+    with pytest.raises(ValueError, match="scene_hz must be > 0"):
+        AppConfig(scene_hz=0)
 
 
 def test_learn_online_adds_a_successful_episode_to_the_saved_memory(app):

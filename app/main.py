@@ -70,6 +70,9 @@ class AppConfig:
     """Record episodes to Rerun .rrd files: all, only failures, or none."""
     record_dir: Path = Path("recordings")
     """Folder the .rrd files go to."""
+    record_codec: Literal["av1", "h264", "jpeg"] = "av1"
+    """How recorded camera frames are stored (av1: smallest, decoded by the Rerun viewer itself;
+    h264: a native viewer needs ffmpeg; jpeg: an image per step)."""
     sct: SCTConfig = field(default_factory=SCTConfig)
     """Initial SCT settings (the sliders start here)."""
 
@@ -104,7 +107,9 @@ def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
         cfg.env, cfg.policy, policy_kwargs, cfg.memory, cfg.warmup_episodes, cfg.learn_online
     )
     choice = EpisodeChoice(cfg.suite, cfg.task, cfg.init_state, cfg.seed, cfg.protocol)
-    session = Session(options, choice, sct, build_recorder(cfg.record, cfg.record_dir), cfg.record)
+    session = Session(
+        options, choice, sct, build_recorder(cfg.record, cfg.record_dir, cfg.record_codec), cfg.record
+    )
     page = build_page(server, session, sct, suites_for(cfg.env), cfg.suite)
     session.attach(page, AppView(server, page, cfg.scene_hz))
     session.open()

@@ -59,10 +59,10 @@ def load_memory(path: Path) -> tuple[ExperienceMemory, str]:
     return ExperienceMemory.load(path), f"loaded {path}"
 
 
-def build_recorder(mode: str, directory: Path):
+def build_recorder(mode: str, directory: Path, codec: str = "av1"):
     """The Rerun recorder observer, or None for `--record none`."""
     if mode == "none":
         return None
     from sct_core.recording import EpisodeRecorder
 
-    return EpisodeRecorder(directory=directory, mode=mode)
+    return EpisodeRecorder(directory=directory, mode=mode, image_codec=codec)

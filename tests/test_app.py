@@ -417,3 +417,14 @@ def test_learn_online_adds_a_successful_episode_to_the_saved_memory(app):
         assert "learned from this success" in app.page.memory.summary.content
     finally:
         app.policy, app.options, app.config = policy, options, config
+
+
+def test_record_codec_reaches_the_recorder(tmp_path):
+    from app.wiring import build_recorder
+
+    assert build_recorder("none", tmp_path) is None
+    assert build_recorder("all", tmp_path).config.image_codec == "av1"
+    recorder = build_recorder("failures", tmp_path, "jpeg")
+    assert recorder.config.image_codec == "jpeg" and recorder.config.mode == "failures"
+    with pytest.raises(ValueError, match="image_codec"):
+        build_recorder("all", tmp_path, "png")

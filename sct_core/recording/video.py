@@ -110,8 +110,14 @@ class VideoEncoder:
     def close(self) -> None:
         """End the stream (the encoder holds no frames back, so nothing is lost)."""
         if self._ctx is not None:
-            self._ctx.encode(None)
-            self._ctx = None
+            ctx, self._ctx = self._ctx, None
+            ctx.encode(None)
+
+    def __del__(self) -> None:  # a recorder dropped mid-episode: SVT-AV1 complains if not ended
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown: nothing left to report to
+            pass
 
 
 def decode_samples(codec: str, samples: list[bytes]) -> list[np.ndarray]:

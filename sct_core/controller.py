@@ -107,7 +107,8 @@ class SCTController:
         self._detector = TerminationDetector(
             cfg.tau, Preprocess(cfg.termination_size, cfg.termination_grayscale)
         )
-        self._detector_key: str | None = None  # filled lazily for the current task
+        # (task key, memory's image token) the detector was built from; rebuilt when either changes
+        self._detector_source: tuple[str, object] | None = None
         self._perturber = None if self._spec is None else self._make_perturber()
 
     def _make_perturber(self) -> GraspPerturber:
@@ -116,7 +117,7 @@ class SCTController:
     def set_memory(self, memory: ExperienceMemory) -> None:
         """Swap the experience memory (e.g. after the app reloads it); used from the next step."""
         self.memory = memory
-        self._detector_key = None
+        self._detector_source = None
 
     # -- episode -------------------------------------------------------------------------------
     def reset(self, task: TaskSpec, obs: Observation, action_spec: ActionSpec | None = None) -> None:
@@ -131,7 +132,6 @@ class SCTController:
         self._perturber = self._make_perturber()
         self._task = task
         self._key = task_key(task)
-        self._detector_key = None
         self._positions = [np.asarray(obs.eef_pos, dtype=np.float64).copy()]
         self._quats = [np.asarray(obs.eef_quat, dtype=np.float64).copy()]
         self._t = 0
@@ -239,12 +239,16 @@ class SCTController:
         return final, lwme, True
 
     def _success_detector(self) -> TerminationDetector:
-        if self._detector_key != self._key:
+        """The detector over the task's success images, kept across episodes while they do not
+        change (preprocessing hundreds of 224² images cost ~0.6 ms a step, amortised)."""
+        token = self.memory.success_images_token(self._key)
+        src = self._detector_source
+        if src is None or src[0] != self._key or src[1] is not token:
             self._detector.clear()
             images = self.memory.success_images(self._key)
             if len(images):
                 self._detector.extend(images, self._key)
-            self._detector_key = self._key
+            self._detector_source = (self._key, token)
         return self._detector
 
     def _terminate(self, obs: Observation, events: list[str]) -> tuple[TerminationDiagnostics | None, bool]:

@@ -143,6 +143,13 @@ class ExperienceMemory:
         e = self._tasks.get(self._key(task))
         return _readonly(e.images) if e and e.images is not None else np.zeros((0, 0, 0, 3), np.uint8)
 
+    def success_images_token(self, task: str) -> object:
+        """An object that stays the same (`is`) while the task's success images do: every change
+        stores a new array. Lets a consumer keep what it derived from them (the controller's
+        termination detector) across episodes."""
+        e = self._tasks.get(self._key(task))
+        return None if e is None else e.images
+
     def num_steps(self, task: str) -> int:
         return len(self.actions(task))
 

@@ -362,3 +362,28 @@ def test_every_slider_position_is_a_valid_config(name, frac):
     value = min(max(value, t.low), t.high)
     cfg = replace_path(SCTConfig(), t.path, value)
     assert get_path(cfg, t.path) == pytest.approx(value)
+
+
+def test_detector_kept_across_episodes_until_the_success_images_change(scene, monkeypatch):
+    _, success_obs = rollout(make_controller(module_ab=False, module_c=False), scene, straight_action, 10)
+    mem = ExperienceMemory()
+    mem.add_images(task_key(TASK), success_obs.images["agentview"])
+    ctrl = make_controller(mem, module_ab=False, tau=1.0)
+    builds = []
+    extend = type(ctrl._detector).extend
+    monkeypatch.setattr(type(ctrl._detector), "extend", lambda self, *a: (builds.append(1), extend(self, *a)))
+
+    def episode():
+        obs = scene.reset()
+        ctrl.reset(TASK, obs)
+        rng = np.random.default_rng(0)
+        for t in range(6):
+            obs = scene.step(ctrl.step(obs, straight_action(t), rng).final_action)
+        return ctrl._success_detector().top_k(success_obs.images["agentview"], task_key(TASK), 5)
+
+    assert len(episode()) == 1 and len(builds) == 1
+    assert len(episode()) == 1 and len(builds) == 1  # same images: the detector is reused
+    mem.add_images(task_key(TASK), success_obs.images["agentview"])
+    assert len(episode()) == 2 and len(builds) == 2  # one more image: rebuilt, and it sees both
+    mem.clear(task_key(TASK))
+    assert episode() == [] and len(builds) == 2  # nothing to extend with, but no stale matches

@@ -29,10 +29,9 @@ def _columns(kind: str, rows: list):
         return rr.Scalars.columns(scalars=np.asarray(rows, dtype=np.float64))
     if kind == JPEG:  # rows: JPEG bytes
         return rr.EncodedImage.columns(blob=rows, media_type=["image/jpeg"] * len(rows))
-    if kind == VIDEO:  # rows: (sample bytes, is keyframe)
-        # is_keyframe is a sparse marker in rerun (only `true` may be logged) and derivable from
-        # the samples, so only the samples go in
-        return rr.VideoStream.columns(sample=[sample for sample, _ in rows])
+    if kind == VIDEO:  # rows: encoded sample bytes, one frame each
+        # no is_keyframe: rerun wants it sparse (only `true`) and derives it from the samples
+        return rr.VideoStream.columns(sample=rows)
     if kind == SEGMENT:  # rows: (2, 3) arrays, one line strip per step
         return rr.LineStrips3D.columns(strips=rows).partition([1] * len(rows))
     if kind == TRANSFORM:  # rows: (translation (3,), quaternion xyzw (4,), frame name), one per body

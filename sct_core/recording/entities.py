@@ -22,7 +22,7 @@ PATH_EXECUTED = "world/paths/executed"  # one segment per step; the view accumul
 PATH_BARE = "world/paths/bare"  # counterfactual path of the bare policy's actions
 PATH_COLORS = {PATH_EXECUTED: (255, 140, 0), PATH_BARE: (40, 120, 255)}
 SCENE_ROOT = "world/scene"  # MuJoCo geometry (static) and body transforms (per step)
-BODY_POSES = f"{SCENE_ROOT}/body_poses"  # one batched Transform3D row per step: bodies that moved
+BODY_POSES = f"{SCENE_ROOT}/body_poses"  # one Transform3D row per body and step it moved (child_frame)
 
 # Per-step scalar entities -> the names of the series in each (one rr.Scalars batch per entity).
 # All action dimensions share one entity: every entity column repeats the row ids and both time

@@ -96,8 +96,7 @@ class RecorderConfig:
         spec = VIDEO_CODECS.get(self.image_codec)
         if spec is not None and self.video_crf is not None and not 0 <= int(self.video_crf) <= spec.max_crf:
             raise ValueError(
-                f"video_crf must be in [0, {VIDEO_CODECS[self.image_codec].max_crf}] for {self.image_codec},"
-                f" got {self.video_crf}"
+                f"video_crf must be in [0, {spec.max_crf}] for {self.image_codec}, got {self.video_crf}"
             )
         if int(self.keyframe_interval) < 1:
             raise ValueError(f"keyframe_interval must be >= 1 step, got {self.keyframe_interval}")
@@ -116,11 +115,12 @@ class RecorderConfig:
 
     @property
     def crf(self) -> int:
-        """The CRF the video encoder uses (`video_crf` or the codec's default)."""
+        """The CRF the video encoder uses: `video_crf`, else the codec's default (0 for jpeg,
+        which has none)."""
+        if self.video_crf is not None:
+            return int(self.video_crf)
         spec = VIDEO_CODECS.get(self.image_codec)
-        if self.video_crf is not None or spec is None:
-            return int(self.video_crf or 0)
-        return spec.default_crf
+        return spec.default_crf if spec is not None else 0
 
 
 DEFAULT_CAMERA = "agentview"

@@ -134,7 +134,8 @@ class SceneLogger:
         welded = [b for b in range(m.nbody) if m.body_weldid[b] == 0 and visual_geoms(m, b)]
         buffer = ColumnBuffer()
         for b in welded:  # at the episode's start time (set on `rec`); held from then on
-            buffer.add(self.poses_entity, TRANSFORM, 0, 0.0, self._pose(data.xpos[b], data.xquat[b], b))
+            pose = (data.xpos[b].copy(), quat_wxyz_to_xyzw(data.xquat[b]), self.frames[b])
+            buffer.add(self.poses_entity, TRANSFORM, 0, 0.0, pose)
         buffer.send(rec)
         return written
 
@@ -153,9 +154,6 @@ class SceneLogger:
             radius = max(float(np.linalg.norm(points - target, axis=1).max()), 0.5)
             eye = target + radius * np.array([2.0, 0.0, 1.2])
         return eye, target
-
-    def _pose(self, xpos: np.ndarray, xquat: np.ndarray, body: int) -> tuple:
-        return np.asarray(xpos), quat_wxyz_to_xyzw(xquat), self.frames[body]
 
     def reset_poses(self) -> None:
         """Forget the poses logged so far (a new episode logs every moving body again)."""

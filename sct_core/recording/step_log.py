@@ -49,12 +49,12 @@ class ImageSettings:
     `crf`, a keyframe every `keyframe_interval` steps, `fps` = control rate) or "jpeg" (one
     image per step at `jpeg_quality`). Success-memory images are always JPEG."""
 
-    codec: str = "av1"
-    jpeg_quality: int = 75
-    max_side: int | None = None
-    crf: int = 38
-    keyframe_interval: int = 100
-    fps: float = 20.0
+    codec: str
+    jpeg_quality: int
+    max_side: int | None
+    crf: int
+    keyframe_interval: int
+    fps: float
 
 
 def step_scalars(record: StepRecord) -> dict[str, list[float]]:
@@ -130,7 +130,8 @@ class StepLogger:
         if name not in self._encoders:
             h, w = frame.shape[:2]
             self._encoders[name] = VideoEncoder(s.codec, w, h, s.crf, s.keyframe_interval, s.fps)
-        self.buffer.add(E.camera_entity(name), VIDEO, step, t, self._encoders[name].encode(frame))
+        sample, _ = self._encoders[name].encode(frame)
+        self.buffer.add(E.camera_entity(name), VIDEO, step, t, sample)
 
     def add(self, record: StepRecord) -> None:
         add = self.buffer.add

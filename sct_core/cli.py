@@ -17,6 +17,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("sct_core.recording.replay:main", "open or summarise a recorded .rrd episode"),
     "serve-policy": ("sct_core.policies.server:main", "serve a policy over the OpenVLA /act protocol"),
     "calibrate": ("sct_core.calibration:main", "fit trajectory-score coefficients on expert data"),
+    "collect": ("sct_core.data.collect:main", "record expert demonstrations to a parquet dataset"),
+    "train": ("sct_core.training.train:main", "train the tiny VLA on a collected dataset"),
 }
 
 

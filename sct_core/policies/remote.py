@@ -6,6 +6,11 @@ crop; see `preprocess_image`) because the server does none, and maps the answer'
 LIBERO's convention. Transport failures and 502/503/504
 answers are retried a bounded number of times with exponential backoff; an `"error"` answer, a 4xx,
 a wrong shape or a NaN raise `RemotePolicyError` at once (the runner ends the episode as "error").
+A 409 is the server saying it dropped this episode's session (`serve-policy --max-sessions`).
+
+Time limits are wall-clock deadlines, not httpx's per-operation timeouts (under which a server
+that trickles its answer a byte at a time never times out): each attempt ends `timeout_s` after it
+started, and one `act()` call, retries and backoff included, ends `deadline_s` after it started.
 
 Privileged state (vla-sct extension) is sent only when the server asks for it: `send_state=None`
 probes `GET /health` once per client (OpenVLA's server has none, so nothing extra is sent to it).
@@ -18,6 +23,7 @@ import uuid
 from dataclasses import dataclass
 from urllib.parse import urlsplit
 
+import httpcore
 import httpx
 import numpy as np
 
@@ -36,9 +42,12 @@ class RemotePolicyError(RuntimeError):
 class RemotePolicyConfig:
     url: str  # server base URL or its /act endpoint, e.g. http://127.0.0.1:8000
     unnorm_key: str | None = None  # dataset statistics key sent with each request
-    timeout_s: float = 30.0  # per attempt (connect + answer); a 7B model answers in ~0.2 s on a GPU
+    timeout_s: float = (
+        30.0  # per attempt, wall clock (connect + send + answer); a 7B model answers in ~0.2 s on a GPU
+    )
     retries: int = 2  # extra attempts after a transport failure or a 502/503/504
     backoff_s: float = 0.5  # wait before retry k is backoff_s * 2**k
+    deadline_s: float | None = None  # whole act() call, retries and backoff included; None: their sum
     center_crop: bool = False  # OpenVLA's 0.9-area centre crop, for checkpoints trained with it
     camera: str = "agentview"
     resize: str = "auto"  # OpenVLA's JPEG + lanczos step: auto (if not 224 yet) | always | never
@@ -57,6 +66,19 @@ class RemotePolicyConfig:
             raise ValueError(f"resize must be one of {', '.join(RESIZE_MODES)}, got {self.resize!r}")
         if not (isinstance(self.backoff_s, (int, float)) and self.backoff_s >= 0):
             raise ValueError(f"backoff_s must be >= 0, got {self.backoff_s!r}")
+        if self.deadline_s is not None and not (
+            isinstance(self.deadline_s, (int, float)) and self.deadline_s > 0
+        ):
+            raise ValueError(
+                f"deadline_s must be a positive number of seconds or None, got {self.deadline_s!r}"
+            )
+
+    @property
+    def step_deadline_s(self) -> float:
+        """Wall-clock bound of one act() call, retries and backoff included."""
+        if self.deadline_s is not None:
+            return self.deadline_s
+        return (self.retries + 1) * self.timeout_s + self.backoff_s * (2**self.retries - 1)
 
     @property
     def act_url(self) -> str:
@@ -74,7 +96,8 @@ class RemotePolicy:
     def __init__(self, url: str, action_spec: ActionSpec | None = None, **kwargs):
         self.config = RemotePolicyConfig(url, **kwargs)
         self.action_spec = action_spec
-        self._client = httpx.Client(timeout=self.config.timeout_s)
+        self._transport = _DeadlineTransport()
+        self._client = httpx.Client(timeout=self.config.timeout_s, transport=self._transport)
         self._send_state = self.config.send_state
         self._episode: dict | None = None
 
@@ -105,29 +128,44 @@ class RemotePolicy:
 
     # --- transport ----------------------------------------------------------------------------
     def _post(self, body: bytes) -> httpx.Response:
-        url, attempts, started = self.config.act_url, self.config.retries + 1, time.monotonic()
-        last = ""
-        for attempt in range(attempts):
-            if attempt:
-                time.sleep(self.config.backoff_s * 2 ** (attempt - 1))
+        cfg, url = self.config, self.config.act_url
+        started = time.monotonic()
+        deadline = started + cfg.step_deadline_s
+        attempt, last = 0, ""
+        while True:
+            now = time.monotonic()
+            limit = min(cfg.timeout_s, deadline - now)
+            if limit <= 0:
+                break
             try:
-                response = self._client.post(url, content=body, headers={"content-type": "application/json"})
+                response = self._request("POST", url, now + limit, content=body)
             except httpx.TimeoutException:
-                last = f"no answer within timeout_s={self.config.timeout_s}"
-                continue
+                last = (
+                    f"no answer within timeout_s={cfg.timeout_s}"
+                    if limit == cfg.timeout_s
+                    else f"no answer before deadline_s={cfg.step_deadline_s:g} ({limit:.2f} s were left)"
+                )
             except httpx.TransportError as exc:
                 last = f"{type(exc).__name__}: {exc}"
-                continue
-            if response.status_code in RETRY_STATUS:
+            else:
+                if response.status_code not in RETRY_STATUS:
+                    return _checked(url, response)
                 last = f"HTTP {response.status_code}"
-                continue
-            if response.status_code >= 400:
-                raise RemotePolicyError(
-                    f"POST {url} answered HTTP {response.status_code}: {_detail(response)}"
-                )
-            return response
+            attempt += 1
+            pause = cfg.backoff_s * 2 ** (attempt - 1)
+            if attempt > cfg.retries or time.monotonic() + pause >= deadline:
+                break
+            time.sleep(pause)
         elapsed = time.monotonic() - started
-        raise RemotePolicyError(f"POST {url} failed {attempts} time(s) in {elapsed:.1f} s; last: {last}")
+        raise RemotePolicyError(f"POST {url} failed {attempt} time(s) in {elapsed:.1f} s; last: {last}")
+
+    def _request(self, method: str, url: str, deadline: float, **kwargs) -> httpx.Response:
+        """One request that ends by `deadline` (time.monotonic()), however the server sends."""
+        self._transport.backend.deadline = deadline
+        try:
+            return self._client.request(method, url, headers={"content-type": "application/json"}, **kwargs)
+        finally:
+            self._transport.backend.deadline = None
 
     def _parse(self, response: httpx.Response) -> np.ndarray:
         try:
@@ -146,7 +184,8 @@ class RemotePolicy:
     def _server_needs_state(self) -> bool | None:
         """True/False from the server's answer; None (ask again next reset) if it is unreachable."""
         try:
-            response = self._client.get(self.config.health_url, timeout=min(self.config.timeout_s, 5.0))
+            limit = min(self.config.timeout_s, 5.0)
+            response = self._request("GET", self.config.health_url, time.monotonic() + limit)
         except httpx.HTTPError:
             return None  # a dead server fails loudly in act()
         try:  # OpenVLA's deploy.py has no /health (404): it needs nothing but image + instruction
@@ -161,3 +200,75 @@ def _detail(response: httpx.Response) -> str:
     except (ValueError, AttributeError):
         detail = response.text
     return str(detail)[:500]
+
+
+def _checked(url: str, response: httpx.Response) -> httpx.Response:
+    """The response, or `RemotePolicyError` for a 4xx/5xx (409: the server dropped the session)."""
+    if response.status_code == 409:
+        raise RemotePolicyError(f"the policy server dropped this episode (HTTP 409): {_detail(response)}")
+    if response.status_code >= 400:
+        raise RemotePolicyError(f"POST {url} answered HTTP {response.status_code}: {_detail(response)}")
+    return response
+
+
+class _DeadlineStream(httpcore.NetworkStream):
+    """A connection whose every read and write ends by the backend's current deadline."""
+
+    def __init__(self, stream: httpcore.NetworkStream, backend: _DeadlineBackend):
+        self._stream, self._backend = stream, backend
+
+    def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
+        return self._stream.read(max_bytes, self._backend.cap(timeout, httpcore.ReadTimeout))
+
+    def write(self, buffer: bytes, timeout: float | None = None) -> None:
+        self._stream.write(buffer, self._backend.cap(timeout, httpcore.WriteTimeout))
+
+    def close(self) -> None:
+        self._stream.close()
+
+    def start_tls(self, ssl_context, server_hostname=None, timeout=None) -> httpcore.NetworkStream:
+        timeout = self._backend.cap(timeout, httpcore.ConnectTimeout)
+        return _DeadlineStream(self._stream.start_tls(ssl_context, server_hostname, timeout), self._backend)
+
+    def get_extra_info(self, info: str):
+        return self._stream.get_extra_info(info)
+
+
+class _DeadlineBackend(httpcore.NetworkBackend):
+    """httpcore's socket backend with a wall-clock `deadline` over all operations of a request."""
+
+    def __init__(self):
+        self._sockets = httpcore.SyncBackend()
+        self.deadline: float | None = None  # time.monotonic() value; None: httpx's timeouts only
+
+    def cap(self, timeout: float | None, error: type[Exception]) -> float | None:
+        if self.deadline is None:
+            return timeout
+        left = self.deadline - time.monotonic()
+        if left <= 0:
+            raise error("deadline reached")
+        return left if timeout is None else min(timeout, left)
+
+    def connect_tcp(self, host, port, timeout=None, local_address=None, socket_options=None):
+        timeout = self.cap(timeout, httpcore.ConnectTimeout)
+        stream = self._sockets.connect_tcp(host, port, timeout, local_address, socket_options)
+        return _DeadlineStream(stream, self)
+
+    def connect_unix_socket(self, path, timeout=None, socket_options=None):
+        timeout = self.cap(timeout, httpcore.ConnectTimeout)
+        return _DeadlineStream(self._sockets.connect_unix_socket(path, timeout, socket_options), self)
+
+    def sleep(self, seconds: float) -> None:
+        self._sockets.sleep(seconds)
+
+
+class _DeadlineTransport(httpx.HTTPTransport):
+    """httpx's transport over `_DeadlineBackend` (httpx has no option to choose the backend, so the
+    connection pool it built is replaced by one that uses ours)."""
+
+    def __init__(self):
+        super().__init__()
+        self.backend = _DeadlineBackend()
+        self._pool = httpcore.ConnectionPool(
+            max_connections=4, keepalive_expiry=5.0, network_backend=self.backend
+        )

@@ -14,6 +14,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "app": ("app.main:main", "open the interactive viser debugger (default: embedded benchmark)"),
     "eval": ("sct_core.evaluation.commands:eval_main", "batch evaluation and the paper's ablation"),
     "sweep": ("sct_core.evaluation.commands:sweep_main", "sensitivity sweep over one config field"),
+    "tune": ("sct_core.evaluation.tune:main", "what-if of tau / min steps / quality threshold from traces"),
     "replay": ("sct_core.recording.replay:main", "open or summarise a recorded .rrd episode"),
     "serve-policy": ("sct_core.policies.server:main", "serve a policy over the OpenVLA /act protocol"),
     "calibrate": ("sct_core.calibration:main", "fit trajectory-score coefficients on expert data"),

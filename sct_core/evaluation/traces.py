@@ -1,0 +1,401 @@
+"""Per-step traces of episodes: what the SCT controller saw and decided at every control step, in
+one columnar (parquet) file per run, so thresholds can be tuned afterwards without simulation
+(`vla-sct tune`, `sct_core.evaluation.tune`).
+
+    recorder = TraceRecorder()                     # an EpisodeObserver
+    Episode(..., observers=[recorder]).run()
+    write_traces(out / "traces.parquet", recorder.episodes)
+    traces = load_traces(out)                      # a file, or a folder of *.parquet files
+
+Schema (version 1): one row per control step, ordered by episode then step.
+
+Per-step columns
+
+    step               int32    0-based control step index (`StepRecord.step`)
+    efficiency         float64  Eq. 1 score of the latest evaluation; NaN before the window is full
+    stability          float64  Eq. 2, same rule
+    smoothness         float64  Eq. 3, same rule
+    quality            float64  the combined quality, same rule
+    quality_threshold  float64  the gate's threshold at this step
+    gate_open          bool     the gate state when this step's action was chosen
+    perturbed          bool     the executed action differs from the policy's (module B applied)
+    perturbation_norm  float64  |final_action - original_action| (L2 over the 7 components)
+    s_max              float64  best success-image similarity S_max of the observation this step
+                                acted on; NaN when not computed (module C off, before
+                                `min_steps_before_stop` in today's controller, no success image)
+    best_index         int32    index of that best memory in the task's success images; -1 if none
+    tau                float64  the termination threshold at this step; NaN when not computed
+    goal_holds         bool     the env's goal predicate after this step (ground truth; recorded
+                                after the goal first held too, under self-stop)
+    stop               bool     the controller issued a stop at this step (its action was withheld)
+
+Per-episode columns (repeated on each of the episode's rows; dictionary-encoded, so cheap)
+
+    episode_id, env, suite, row (the eval table row, "" outside `vla-sct eval`), modules,
+    protocol, outcome ("success" | "failure" | "error")       string
+    task_id, init_state, task_max_steps                           int32
+    seed                                                          int64
+    config_hash   string   first 16 hex digits of sha256 over the SCT config (sorted JSON, without
+                           the non-config extras such as "row"): episodes of one run share it
+    config_json   string   the episode's `EpisodeMeta.config` as JSON (extras included)
+
+Alignment (what `tune` relies on): `s_max` at step t scores the observation the policy acted on
+at step t, i.e. the state after step t-1's action; `goal_holds` at step t is the state after step
+t's action. A stop at step t withholds that action, so the episode ends in the state `s_max` saw,
+and its self-stop outcome is `goal_holds` of step t-1 (False at t = 0).
+
+Recommended trace run for tuning tau upwards: `vla-sct eval --protocol self-stop --sct.tau 1.0`.
+S = (r + 1)/2 never exceeds 1 and the stop rule is strict, so nothing stops; S_max and goal_holds
+are then recorded over every episode's whole step limit. A run that stopped at step s says nothing
+about what a higher tau would have done after s (`tune` reports such episodes as censored).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sct_core.atomic import atomic_file
+from sct_core.config import SCTConfig
+
+SCHEMA_VERSION = "1"
+_META_KEY = b"vla_sct.traces"
+
+# name -> pyarrow type name; step columns then episode columns (the file's column order).
+STEP_COLUMNS: dict[str, str] = {
+    "step": "int32",
+    "efficiency": "float64",
+    "stability": "float64",
+    "smoothness": "float64",
+    "quality": "float64",
+    "quality_threshold": "float64",
+    "gate_open": "bool",
+    "perturbed": "bool",
+    "perturbation_norm": "float64",
+    "s_max": "float64",
+    "best_index": "int32",
+    "tau": "float64",
+    "goal_holds": "bool",
+    "stop": "bool",
+}
+EPISODE_COLUMNS: dict[str, str] = {
+    "episode_id": "string",
+    "env": "string",
+    "suite": "string",
+    "row": "string",
+    "task_id": "int32",
+    "init_state": "int32",
+    "task_max_steps": "int32",
+    "seed": "int64",
+    "modules": "string",
+    "protocol": "string",
+    "outcome": "string",
+    "config_hash": "string",
+    "config_json": "string",
+}
+# Columns whose values must agree across the episodes `tune` pools (one run).
+RUN_KEYS = ("env", "protocol", "modules", "row", "config_hash")
+
+_CONFIG_FIELDS = frozenset(f.name for f in dataclasses.fields(SCTConfig))
+
+
+def config_hash(config: dict) -> str:
+    """Short stable hash of an episode's SCT config (extras such as "row" left out)."""
+    core = {k: v for k, v in config.items() if k in _CONFIG_FIELDS}
+    text = json.dumps(core, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass
+class EpisodeTrace:
+    """One episode's trace: per-step arrays (`STEP_COLUMNS`) and per-episode values
+    (`EPISODE_COLUMNS`). Plain numpy and str values, so it pickles across worker processes."""
+
+    info: dict
+    steps: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.steps.get("step", ()))
+
+
+def _nan_if_none(value) -> float:
+    return math.nan if value is None else float(value)
+
+
+class TraceRecorder:
+    """Episode observer that keeps one `EpisodeTrace` per finished episode (`episodes`).
+
+    Uses only `EpisodeMeta`, `StepRecord` and `EpisodeResult` fields. One recorder may watch many
+    episodes in turn; `write(path)` writes what it has (`write_traces`).
+    """
+
+    def __init__(self) -> None:
+        self.episodes: list[EpisodeTrace] = []
+        self._info: dict | None = None
+        self._rows: list[tuple] = []
+
+    def on_episode_start(self, meta, *args) -> None:  # extra arguments (the env) are ignored
+        config = dict(meta.config)
+        self._info = {
+            "episode_id": meta.episode_id,
+            "env": meta.env,
+            "suite": meta.suite,
+            "row": str(config.get("row", "")),
+            "task_id": int(meta.task.task_id),
+            "init_state": int(meta.init_state),
+            "task_max_steps": int(meta.task.max_steps),
+            "seed": int(meta.seed),
+            "modules": meta.modules,
+            "protocol": meta.protocol,
+            "outcome": "",
+            "config_hash": config_hash(config),
+            "config_json": json.dumps(config, sort_keys=True, default=str),
+        }
+        self._rows = []
+
+    def on_step(self, record) -> None:
+        if self._info is None:
+            raise RuntimeError("TraceRecorder.on_step before on_episode_start")
+        s, term = record.scores, record.termination
+        diff = np.asarray(record.final_action, dtype=np.float64) - np.asarray(
+            record.original_action, dtype=np.float64
+        )
+        self._rows.append(
+            (
+                int(record.step),
+                _nan_if_none(s and s.efficiency),
+                _nan_if_none(s and s.stability),
+                _nan_if_none(s and s.smoothness),
+                _nan_if_none(s and s.quality),
+                float(record.quality_threshold),
+                bool(record.gate_open),
+                bool(record.perturbed),
+                float(np.linalg.norm(diff)),
+                _nan_if_none(term and term.best_score),
+                -1 if term is None else int(term.best_index),
+                _nan_if_none(term and term.threshold),
+                bool(record.goal_holds),
+                bool(record.stop),
+            )
+        )
+
+    def on_episode_end(self, result) -> None:
+        if self._info is None:  # the episode failed before it started: nothing to keep
+            return
+        info = {**self._info, "outcome": result.outcome}
+        cols = list(zip(*self._rows)) if self._rows else [() for _ in STEP_COLUMNS]
+        steps = {
+            name: np.asarray(col, dtype=np.dtype(kind if kind != "bool" else np.bool_))
+            for (name, kind), col in zip(STEP_COLUMNS.items(), cols)
+        }
+        self.episodes.append(EpisodeTrace(info, steps))
+        self._info, self._rows = None, []
+
+    def write(self, path: str | Path) -> Path:
+        """`write_traces(path, self.episodes)`."""
+        return write_traces(path, self.episodes)
+
+
+def _schema():
+    import pyarrow as pa
+
+    types = {"int32": pa.int32(), "int64": pa.int64(), "float64": pa.float64(), "bool": pa.bool_()}
+    fields = [pa.field(n, types[k], nullable=False) for n, k in STEP_COLUMNS.items()]
+    for n, k in EPISODE_COLUMNS.items():
+        kind = pa.dictionary(pa.int32(), pa.string()) if k == "string" else types[k]
+        fields.append(pa.field(n, kind, nullable=False))
+    return pa.schema(fields, metadata={_META_KEY: SCHEMA_VERSION.encode()})
+
+
+def traces_table(episodes: Iterable[EpisodeTrace]):
+    """The pyarrow Table of `episodes` in the schema above (episodes in the given order)."""
+    import pyarrow as pa
+
+    episodes = list(episodes)
+    lengths = np.array([len(e) for e in episodes], dtype=np.int64)
+    arrays = []
+    schema = _schema()
+    for name, kind in STEP_COLUMNS.items():
+        parts = [np.asarray(e.steps[name]) for e in episodes]
+        dtype = np.bool_ if kind == "bool" else np.dtype(kind)
+        arrays.append(pa.array(np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)))
+    for name, kind in EPISODE_COLUMNS.items():
+        values = np.array([e.info[name] for e in episodes], dtype=object if kind == "string" else kind)
+        column = np.repeat(values, lengths) if len(values) else values
+        if kind == "string":
+            arrays.append(pa.array(column.tolist(), pa.string()).dictionary_encode())
+        else:
+            arrays.append(pa.array(column.astype(kind)))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def write_traces(path: str | Path, episodes: Iterable[EpisodeTrace]) -> Path:
+    """Write `episodes` to one zstd-compressed parquet file at `path`, atomically."""
+    import pyarrow.parquet as pq
+
+    table = traces_table(episodes)
+    path = Path(path)
+    with atomic_file(path, "wb") as f:
+        pq.write_table(table, f, compression="zstd", use_dictionary=True)
+    return path
+
+
+def _check_schema(schema, source: Path) -> None:
+    meta = schema.metadata or {}
+    version = meta.get(_META_KEY)
+    if version is None:
+        raise ValueError(f"{source} is not a vla-sct trace file (no {_META_KEY.decode()} metadata)")
+    if version.decode() != SCHEMA_VERSION:
+        raise ValueError(
+            f"{source} has trace schema version {version.decode()}, this vla-sct reads {SCHEMA_VERSION}"
+        )
+    expected = _schema()
+    missing = [n for n in expected.names if n not in schema.names]
+    if missing:
+        raise ValueError(f"{source} lacks trace column(s) {', '.join(missing)}")
+    for f in expected:
+        got = schema.field(f.name).type
+        want = f.type.value_type if hasattr(f.type, "value_type") else f.type
+        got = got.value_type if hasattr(got, "value_type") else got
+        if got != want:
+            raise ValueError(f"{source}: trace column {f.name!r} has type {got}, expected {want}")
+
+
+def _files(source: Path) -> list[Path]:
+    if source.is_dir():
+        files = sorted(source.rglob("*.parquet"))
+        if not files:
+            raise ValueError(f"no trace files (*.parquet) under {source}")
+        return files
+    if not source.exists():
+        raise ValueError(f"no such trace file or folder: {source}")
+    return [source]
+
+
+@dataclass(frozen=True)
+class Traces:
+    """Traces of one run: `columns` (name -> numpy array over all rows, episodes contiguous and in
+    step order) and `starts` (E + 1 offsets: episode e is rows starts[e]:starts[e + 1])."""
+
+    columns: dict[str, np.ndarray]
+    starts: np.ndarray
+    sources: tuple[str, ...]
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.starts) - 1
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.diff(self.starts)
+
+    def episode_values(self, name: str) -> np.ndarray:
+        """A per-episode column, one value per episode."""
+        return self.columns[name][self.starts[:-1]]
+
+    def padded(self, name: str, fill) -> np.ndarray:
+        """A per-step column as an (E, T_max) array, `fill` past each episode's end."""
+        col = self.columns[name]
+        out = np.full((self.num_episodes, int(self.lengths.max(initial=0))), fill, dtype=col.dtype)
+        rows = np.repeat(np.arange(self.num_episodes), self.lengths)
+        out[rows, self.columns["step_pos"]] = col
+        return out
+
+    def config(self) -> dict:
+        """The run's SCT config (of its first episode; all share the hash)."""
+        return json.loads(self.columns["config_json"][0]) if self.num_episodes else {}
+
+
+def _describe_runs(groups: dict[tuple, int]) -> str:
+    lines = []
+    for key, n in sorted(groups.items()):
+        desc = ", ".join(f"{k}={v or '-'}" for k, v in zip(RUN_KEYS, key))
+        lines.append(f"  {desc}: {n} episode(s)")
+    return "\n".join(lines)
+
+
+def load_traces(source: str | Path, **select: str) -> Traces:
+    """Read a trace file, or every *.parquet under a folder, as one run.
+
+    `select` keeps only episodes whose `RUN_KEYS` columns equal the given values (e.g.
+    `modules="c"`, `row="all"`). The kept episodes must come from one run: one env, protocol,
+    modules, row and config hash; otherwise a ValueError lists the runs found and how to pick
+    one. An episode id seen twice (a file copied, or two runs merged) is an error too.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    unknown = sorted(set(select) - set(RUN_KEYS))
+    if unknown:
+        raise ValueError(f"cannot select traces by {', '.join(unknown)}; use {', '.join(RUN_KEYS)}")
+    source = Path(source)
+    tables = []
+    files = _files(source)
+    for path in files:
+        try:
+            pf = pq.ParquetFile(path)
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise ValueError(f"{path} is not a readable parquet file: {exc}") from None
+        _check_schema(pf.schema_arrow, path)
+        tables.append(pf.read(columns=list(STEP_COLUMNS) + list(EPISODE_COLUMNS)))
+    table = pa.concat_tables([t.cast(_decoded(t.schema)) for t in tables])
+    cols = {name: table.column(name).to_numpy() for name in table.column_names}
+    for name, kind in EPISODE_COLUMNS.items():
+        if kind == "string":
+            cols[name] = np.asarray(cols[name], dtype=object)
+    keep = np.ones(len(table), dtype=bool)
+    for k, v in select.items():
+        keep &= cols[k] == str(v)
+    cols = {k: v[keep] for k, v in cols.items()}
+    starts = _episode_starts(cols, source)
+    first = starts[:-1]
+    groups: dict[tuple, int] = {}
+    for key in zip(*(cols[k][first] for k in RUN_KEYS)):
+        groups[key] = groups.get(key, 0) + 1
+    if not groups:
+        chosen = ", ".join(f"{k}={v}" for k, v in select.items())
+        raise ValueError(f"no episodes in {source}" + (f" with {chosen}" if chosen else ""))
+    if len(groups) > 1:
+        raise ValueError(
+            f"traces in {source} mix {len(groups)} runs (tune pools episodes of one run only):\n"
+            f"{_describe_runs(groups)}\n"
+            "choose one with --modules/--row/--protocol (load_traces(..., modules=..., ...)), or point at "
+            "one run's file"
+        )
+    cols["step_pos"] = np.arange(len(cols["step"])) - np.repeat(first, np.diff(starts))
+    return Traces(cols, starts, tuple(str(f) for f in files))
+
+
+def _decoded(schema):
+    import pyarrow as pa
+
+    fields = [
+        pa.field(f.name, f.type.value_type if pa.types.is_dictionary(f.type) else f.type) for f in schema
+    ]
+    return pa.schema(fields)
+
+
+def _episode_starts(cols: dict[str, np.ndarray], source: Path) -> np.ndarray:
+    """Row offsets of the episodes; checks that each is contiguous with steps 0, 1, 2, ..."""
+    ids = cols["episode_id"]
+    n = len(ids)
+    if n == 0:
+        return np.zeros(1, dtype=np.int64)
+    change = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+    starts = np.concatenate([[0], change, [n]]).astype(np.int64)
+    firsts = ids[starts[:-1]]
+    if len(set(firsts)) != len(firsts):
+        dup = next(i for i in firsts if list(firsts).count(i) > 1)
+        raise ValueError(f"episode {dup!r} appears more than once in {source} (duplicated or merged runs)")
+    expected = np.arange(n) - np.repeat(starts[:-1], np.diff(starts))
+    if not np.array_equal(cols["step"], expected):
+        bad = ids[np.flatnonzero(cols["step"] != expected)[0]]
+        raise ValueError(f"episode {bad!r} in {source} does not hold steps 0, 1, 2, ... in order")
+    return starts

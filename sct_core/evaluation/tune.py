@@ -1,0 +1,578 @@
+"""`vla-sct tune`: what a threshold would have done, from recorded traces alone (no simulation).
+
+    vla-sct tune --from results/trace-run --param tau --max-early-stop 0.05
+    vla-sct tune --from results/trace-run --param min_steps_before_stop --values 0,10,20,40
+    vla-sct tune --from results/trace-run-none --param quality_threshold
+
+Termination (tau, min_steps_before_stop). A stop only truncates an episode, so on a trace the
+stop step of a candidate (tau, m) is exact: the first step t >= m with S_max(t) > tau (strict, as
+the controller). With the alignment of `sct_core.evaluation.traces` (S_max at step t scores the
+state after step t-1; a stop withholds step t's action), per episode and value:
+
+- stop step s, or none;
+- goal at stop = `goal_holds` of step s-1 (False at s = 0): the state the episode ends in;
+- early stop: stopped and the goal does not hold at the stop (the runner's `early_stop`);
+- missed stop: never stopped although `goal_holds` was true at some step;
+- executed steps: s if stopped, else the recorded length; steps saved = length - executed;
+- implied success: goal at stop if stopped, else `goal_holds` at the last recorded step (the
+  self-stop rule; on first-success traces a stop is always before the goal, so it is a failure,
+  and an episode that never stops keeps its recorded outcome);
+- censored: the recorded episode itself stopped at step r (its trace ends there) and the value
+  does not stop by r: what it would do after r is unknown. Censored episodes are left out of the
+  rates and counted; record traces with `--protocol self-stop --sct.tau 1.0` to avoid them.
+
+Episodes with outcome "error" are left out. The ROC/PR curves treat S_max(t) as a per-step
+detector of "the goal holds in the scored state" (`goal_holds` of step t-1) over every step with
+a finite S_max.
+
+Quality threshold. The gate opens iff some evaluated quality is below the threshold (exact for
+"once" and "sliding": the first opening is never suppressed), so the activation rate per value is
+exact on traces where the path was not perturbed. The AUROC is that of low (minimum) quality as a
+predictor of the episode failing. Perturbed steps change the path and the outcome after them; such
+runs get a warning (record with `--modules none` or `c` once the controller scores the path in
+every row, or with `ab` and an empty memory).
+
+Recommendation: episodes are split in two halves by a hash of their id (deterministic). On the
+"select" half, among the values whose early-stop rate is <= `--max-early-stop`, the one with the
+highest implied success (ties: most steps saved) is chosen; its numbers on the "report" half are
+what to expect. For the quality threshold the choice maximises Youden's J (gate-open rate among
+failures minus among successes) on the select half.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import tyro
+
+from sct_core.atomic import atomic_write_text
+from sct_core.evaluation.traces import Traces, load_traces
+
+PARAMS = ("tau", "min_steps_before_stop", "quality_threshold")
+DEFAULT_VALUES = {
+    "tau": tuple(np.round(np.arange(0.90, 1.0 + 1e-9, 0.005), 3)),
+    "min_steps_before_stop": tuple(range(0, 101, 10)),
+    "quality_threshold": tuple(np.round(np.arange(0.05, 0.96, 0.05), 2)),
+}
+
+
+# -- AUROC and curves --------------------------------------------------------------------------
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """1-based ranks of x with ties given their average rank."""
+    x = np.asarray(x, dtype=np.float64)
+    order = np.argsort(x, kind="mergesort")
+    xs = x[order]
+    boundaries = np.flatnonzero(np.concatenate([[True], xs[1:] != xs[:-1], [True]]))
+    # tie group g spans sorted positions boundaries[g] .. boundaries[g+1]-1 (0-based)
+    mean_rank = (boundaries[:-1] + boundaries[1:] + 1) / 2.0
+    ranks = np.empty(len(x))
+    ranks[order] = np.repeat(mean_rank, np.diff(boundaries))
+    return ranks
+
+
+def auroc(scores, labels) -> float:
+    """Area under the ROC curve of `scores` for binary `labels` (the probability that a random
+    positive scores above a random negative, ties counting half), from ranks (Mann-Whitney);
+    NaN when either class is empty."""
+    scores = np.asarray(scores, dtype=np.float64)
+    labels = np.asarray(labels, dtype=bool)
+    if scores.shape != labels.shape or scores.ndim != 1:
+        raise ValueError(
+            f"scores and labels must be equal-length 1-D arrays, got {scores.shape}, {labels.shape}"
+        )
+    if np.isnan(scores).any():
+        raise ValueError("scores must not contain NaN")
+    n1 = int(labels.sum())
+    n0 = len(labels) - n1
+    if n1 == 0 or n0 == 0:
+        return math.nan
+    r = average_ranks(scores)
+    return float((r[labels].sum() - n1 * (n1 + 1) / 2.0) / (n1 * n0))
+
+
+@dataclass(frozen=True)
+class Curves:
+    """ROC and PR points of a detector "score > threshold", one per distinct threshold."""
+
+    thresholds: np.ndarray  # descending; the point at index i counts scores >= thresholds[i]
+    fpr: np.ndarray
+    tpr: np.ndarray  # = recall
+    precision: np.ndarray
+    auroc: float
+    positives: int
+    negatives: int
+
+
+def curves(scores, labels) -> Curves:
+    scores = np.asarray(scores, dtype=np.float64)
+    labels = np.asarray(labels, dtype=bool)
+    order = np.argsort(-scores, kind="mergesort")
+    s, y = scores[order], labels[order]
+    last = np.flatnonzero(np.concatenate([s[1:] != s[:-1], [True]])) if len(s) else np.zeros(0, int)
+    tp = np.cumsum(y)[last]
+    fp = np.cumsum(~y)[last]
+    p, n = int(labels.sum()), int((~labels).sum())
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return Curves(
+            thresholds=s[last],
+            fpr=fp / n if n else np.full(len(last), np.nan),
+            tpr=tp / p if p else np.full(len(last), np.nan),
+            precision=tp / (tp + fp),
+            auroc=auroc(scores, labels),
+            positives=p,
+            negatives=n,
+        )
+
+
+# -- termination -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StopData:
+    """Termination traces of E episodes as (E, T) arrays, T the longest episode."""
+
+    s_max: np.ndarray  # float64, NaN where not computed or past the end
+    goal_now: np.ndarray  # bool: the goal holds in the state S_max scored (goal_holds of step t-1)
+    lengths: np.ndarray  # (E,) recorded steps
+    last_goal: np.ndarray  # (E,) goal_holds at the last recorded step
+    ever_goal: np.ndarray  # (E,) goal_holds at some recorded step
+    recorded_stop: np.ndarray  # (E,) the step at which the recorded episode stopped, -1 if it did not
+    episode_ids: np.ndarray
+    suites: np.ndarray
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.lengths)
+
+    def subset(self, keep: np.ndarray) -> StopData:
+        return StopData(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
+
+    @staticmethod
+    def from_traces(traces: Traces) -> StopData:
+        lengths = traces.lengths
+        goal = traces.padded("goal_holds", False)
+        goal_now = np.zeros_like(goal)
+        goal_now[:, 1:] = goal[:, :-1]
+        ends = traces.starts[1:] - 1
+        stopped_last = traces.columns["stop"][ends] if len(ends) else np.zeros(0, bool)
+        return StopData(
+            s_max=traces.padded("s_max", np.nan),
+            goal_now=goal_now,
+            lengths=lengths,
+            last_goal=traces.columns["goal_holds"][ends] if len(ends) else np.zeros(0, bool),
+            ever_goal=goal.any(axis=1),
+            recorded_stop=np.where(stopped_last, lengths - 1, -1),
+            episode_ids=traces.episode_values("episode_id"),
+            suites=traces.episode_values("suite"),
+        )
+
+
+def stop_steps(s_max: np.ndarray, tau: float, min_steps: int) -> np.ndarray:
+    """(E,) the first step t >= min_steps with S_max(t) > tau per row of s_max (E, T); -1 if none.
+    NaN (not computed, or past an episode's end) never stops."""
+    t = np.arange(s_max.shape[1])
+    with np.errstate(invalid="ignore"):
+        hit = (s_max > tau) & (t >= min_steps)
+    return np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
+
+
+@dataclass(frozen=True)
+class StopOutcome:
+    """What one (tau, min_steps) does to each episode (per-episode arrays) and the rates."""
+
+    value: float
+    stop: np.ndarray  # (E,) stop step or -1
+    censored: np.ndarray  # (E,) bool
+    early: np.ndarray  # (E,) bool
+    missed: np.ndarray  # (E,) bool
+    success: np.ndarray  # (E,) bool
+    steps_saved: np.ndarray  # (E,) int
+
+    @property
+    def n(self) -> int:
+        """Episodes whose outcome is known (not censored)."""
+        return int((~self.censored).sum())
+
+    def rate(self, name: str) -> float:
+        known = ~self.censored
+        return float(getattr(self, name)[known].mean()) if known.any() else math.nan
+
+    def mean_saved(self) -> float:
+        known = ~self.censored
+        return float(self.steps_saved[known].mean()) if known.any() else math.nan
+
+
+def stop_outcome(data: StopData, tau: float, min_steps: int, value: float | None = None) -> StopOutcome:
+    """Every episode's stop step and outcome under (tau, min_steps) (module docstring)."""
+    stop = stop_steps(data.s_max, tau, min_steps)
+    stopped = stop >= 0
+    rows = np.arange(data.num_episodes)
+    goal_at_stop = data.goal_now[rows, np.maximum(stop, 0)] & stopped
+    censored = (data.recorded_stop >= 0) & ~stopped
+    executed = np.where(stopped, stop, data.lengths)
+    return StopOutcome(
+        value=tau if value is None else value,
+        stop=stop,
+        censored=censored,
+        early=stopped & ~goal_at_stop,
+        missed=~stopped & data.ever_goal,
+        success=np.where(stopped, goal_at_stop, data.last_goal),
+        steps_saved=data.lengths - executed,
+    )
+
+
+# -- quality threshold -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class QualityData:
+    min_quality: np.ndarray  # (E,) lowest evaluated quality (NaN: never evaluated)
+    failure: np.ndarray  # (E,) bool
+    perturbed: np.ndarray  # (E,) bool: some step was perturbed
+    episode_ids: np.ndarray
+    suites: np.ndarray
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.failure)
+
+    def subset(self, keep: np.ndarray) -> QualityData:
+        return QualityData(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
+
+    @staticmethod
+    def from_traces(traces: Traces) -> QualityData:
+        q = traces.padded("quality", np.nan)
+        with np.errstate(invalid="ignore"):
+            qmin = np.where(
+                np.isfinite(q).any(axis=1), np.nanmin(np.where(np.isfinite(q), q, np.inf), axis=1), np.nan
+            )
+        return QualityData(
+            min_quality=qmin,
+            failure=traces.episode_values("outcome") == "failure",
+            perturbed=traces.padded("perturbed", False).any(axis=1),
+            episode_ids=traces.episode_values("episode_id"),
+            suites=traces.episode_values("suite"),
+        )
+
+
+def gate_rate(data: QualityData, threshold: float) -> float:
+    """Share of episodes whose gate would open (some evaluated quality < threshold)."""
+    with np.errstate(invalid="ignore"):
+        return float((data.min_quality < threshold).mean()) if data.num_episodes else math.nan
+
+
+def youden(data: QualityData, threshold: float) -> float:
+    """Gate-open rate among failures minus among successes (NaN if a class is empty)."""
+    with np.errstate(invalid="ignore"):
+        opened = data.min_quality < threshold
+    if not data.failure.any() or data.failure.all():
+        return math.nan
+    return float(opened[data.failure].mean() - opened[~data.failure].mean())
+
+
+# -- split and recommendation ------------------------------------------------------------------
+def select_half(episode_ids) -> np.ndarray:
+    """True for the "select" half: the first byte of sha256(episode id) is even (deterministic,
+    independent of order and of the other episodes)."""
+    return np.array([hashlib.sha256(str(e).encode()).digest()[0] % 2 == 0 for e in episode_ids], dtype=bool)
+
+
+def recommend_stop(outcomes: list[StopOutcome], max_early: float) -> StopOutcome | None:
+    """Among the outcomes with early-stop rate <= max_early, the one of highest implied success,
+    ties broken by mean steps saved, then by order; None if none qualifies."""
+    ok = [o for o in outcomes if o.n and o.rate("early") <= max_early + 1e-12]
+    if not ok:
+        return None
+    best = max(range(len(ok)), key=lambda i: (ok[i].rate("success"), ok[i].mean_saved(), -i))
+    return ok[best]
+
+
+# -- command -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TuneConfig:
+    """Choose a threshold from recorded per-step traces (no simulation)."""
+
+    source: Annotated[Path, tyro.conf.arg(name="from")] = Path("results/eval")
+    """Trace file, or a folder searched for *.parquet trace files (e.g. an eval --out folder)."""
+    param: Literal["tau", "min_steps_before_stop", "quality_threshold"] = "tau"
+    """Threshold to tune."""
+    values: tuple[str, ...] = ()
+    """Values to evaluate, comma- or space-separated (default: a grid for the parameter)."""
+    max_early_stop: float = 0.05
+    """Largest acceptable early-stop rate for the recommended tau / min steps."""
+    tau: float | None = None
+    """tau held fixed while tuning min_steps_before_stop (default: the run's)."""
+    min_steps: int | None = None
+    """min_steps_before_stop held fixed while tuning tau (default: the run's)."""
+    modules: str | None = None
+    """Use only the episodes of this modules row (none, ab, c, all) when the traces hold several."""
+    row: str | None = None
+    """Use only the episodes of this eval row when the traces hold several."""
+    protocol: str | None = None
+    """Use only the episodes of this protocol when the traces hold several."""
+    out: Path | None = None
+    """Output folder for tune.md and the PNGs (default: FROM/tune-PARAM/)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.max_early_stop <= 1.0:
+            raise ValueError(f"--max-early-stop must be in [0, 1], got {self.max_early_stop}")
+        if self.min_steps is not None and self.min_steps < 0:
+            raise ValueError(f"--min-steps must be >= 0, got {self.min_steps}")
+
+
+def _values(cfg: TuneConfig) -> list[float]:
+    if not cfg.values:
+        return [float(v) for v in DEFAULT_VALUES[cfg.param]]
+    from sct_core.evaluation.commands import parse_values
+
+    values = parse_values(cfg.values)
+    if cfg.param == "min_steps_before_stop" and any(v != int(v) or v < 0 for v in values):
+        raise ValueError(f"--values for min_steps_before_stop must be integers >= 0, got {values}")
+    if cfg.param != "min_steps_before_stop" and any(not 0.0 <= v <= 1.0 for v in values):
+        raise ValueError(f"--values for {cfg.param} must lie in [0, 1], got {values}")
+    return values
+
+
+def _pct(x: float) -> str:
+    return "-" if math.isnan(x) else f"{100 * x:.1f}"
+
+
+def _fmt(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:.1f}"
+
+
+def _label(param: str, v: float) -> str:
+    return str(int(v)) if param == "min_steps_before_stop" else f"{v:g}"
+
+
+def stop_table(param: str, outcomes: list[StopOutcome], mark: float | None = None) -> str:
+    head = (
+        f"| {param} | n | censored | stops % | early stops % | missed stops % | implied success % | "
+        "mean steps saved |"
+    )
+    lines = [head, "|" + "---|" * 8]
+    for o in outcomes:
+        star = " *" if mark is not None and o.value == mark else ""
+        stops = float((o.stop[~o.censored] >= 0).mean()) if o.n else math.nan
+        lines.append(
+            f"| {_label(param, o.value)}{star} | {o.n} | {int(o.censored.sum())} | {_pct(stops)} | "
+            f"{_pct(o.rate('early'))} | {_pct(o.rate('missed'))} | {_pct(o.rate('success'))} | "
+            f"{_fmt(o.mean_saved())} |"
+        )
+    return "\n".join(lines)
+
+
+def _stop_report(cfg: TuneConfig, traces: Traces, values: list[float], out: Path) -> tuple[str, list[str]]:
+    from sct_core.evaluation.tune_plots import roc_pr_plot, stop_plot
+
+    run = traces.config()
+    tau0 = cfg.tau if cfg.tau is not None else float(run.get("tau", math.nan))
+    m0 = cfg.min_steps if cfg.min_steps is not None else int(run.get("min_steps_before_stop", 0))
+    data = StopData.from_traces(traces)
+    notes = _stop_notes(traces, data)
+    if cfg.param == "tau":
+        fixed = f"min_steps_before_stop = {m0}"
+
+        def outcome(d: StopData, v: float) -> StopOutcome:
+            return stop_outcome(d, v, m0, v)
+    else:
+        if math.isnan(tau0):
+            raise ValueError("the traces' config has no tau; pass --tau")
+        fixed = f"tau = {tau0:g}"
+
+        def outcome(d: StopData, v: float) -> StopOutcome:
+            return stop_outcome(d, tau0, int(v), v)
+
+    first_s = _first_finite_step(data.s_max)
+    if cfg.param == "min_steps_before_stop" and first_s is not None and min(values) < first_s:
+        notes.append(
+            f"S_max is first recorded at step {first_s}: min_steps_before_stop values below it behave "
+            f"like {first_s} here (record with a controller that scores every step to tune lower values)"
+        )
+    all_out = [outcome(data, v) for v in values]
+    sel = select_half(data.episode_ids)
+    sel_out = [outcome(data.subset(sel), v) for v in values]
+    rep_data = data.subset(~sel)
+    pick = recommend_stop(sel_out, cfg.max_early_stop)
+    lines = [
+        f"Episodes: {data.num_episodes} ({int(sel.sum())} select / {int((~sel).sum())} report); {fixed}."
+    ]
+    if pick is None:
+        lines.append(
+            f"No value keeps the early-stop rate <= {_pct(cfg.max_early_stop)} % on the select half."
+        )
+    else:
+        rep = outcome(rep_data, pick.value)
+        lines.append(
+            f"Recommended {cfg.param} = {_label(cfg.param, pick.value)} (early stops <= "
+            f"{_pct(cfg.max_early_stop)} % on the select half, then highest implied success): on the "
+            f"held-out report half (n = {rep.n}) early stops {_pct(rep.rate('early'))} %, implied success "
+            f"{_pct(rep.rate('success'))} %, missed stops {_pct(rep.rate('missed'))} %, "
+            f"{_fmt(rep.mean_saved())} steps saved per episode."
+        )
+    scored = np.isfinite(data.s_max)
+    cur = curves(data.s_max[scored], data.goal_now[scored])
+    lines.append(
+        f"S_max as a per-step detector of 'goal holds now': AUROC {cur.auroc:.3f} over {cur.positives} "
+        f"goal-holding and {cur.negatives} other steps{_per_suite_auroc(data)}."
+    )
+    mark = pick.value if pick else None
+    table = stop_table(cfg.param, all_out, mark)
+    p1 = stop_plot(cfg.param, all_out, out / f"tune-{cfg.param}.png", mark, cfg.max_early_stop)
+    p2 = roc_pr_plot(cur, out / "roc-pr-s_max.png", tau0 if cfg.param == "min_steps_before_stop" else mark)
+    body = "\n\n".join(
+        [
+            " ".join(lines),
+            f"All episodes (`*` = recommended):\n\n{table}",
+            f"![{cfg.param}]({p1.name})\n\n![ROC / PR]({p2.name})",
+        ]
+    )
+    return body, notes
+
+
+def _per_suite_auroc(data: StopData) -> str:
+    suites = list(dict.fromkeys(data.suites.tolist()))
+    if len(suites) < 2:
+        return ""
+    parts = []
+    for su in suites:
+        d = data.subset(data.suites == su)
+        ok = np.isfinite(d.s_max)
+        parts.append(f"{su} {auroc(d.s_max[ok], d.goal_now[ok]):.3f}")
+    return " (" + ", ".join(parts) + ")"
+
+
+def _first_finite_step(s: np.ndarray) -> int | None:
+    cols = np.flatnonzero(np.isfinite(s).any(axis=0))
+    return int(cols[0]) if len(cols) else None
+
+
+def _stop_notes(traces: Traces, data: StopData) -> list[str]:
+    notes = []
+    if not np.isfinite(data.s_max).any():
+        raise ValueError(
+            "no S_max in these traces (module C off, or no success image in the memory): "
+            "record with --modules c or all and a memory (e.g. --warmup-episodes 2)"
+        )
+    n_stop = int((data.recorded_stop >= 0).sum())
+    if n_stop:
+        notes.append(
+            f"{n_stop} of {data.num_episodes} recorded episodes stopped (their traces end there): values "
+            "that would stop later are censored for them; record with --protocol self-stop --sct.tau 1.0"
+        )
+    if traces.episode_values("protocol")[0] == "first-success":
+        notes.append(
+            "first-success traces end when the goal first holds: implied success follows that protocol "
+            "(a stop is always early); record with --protocol self-stop for the deployment protocol"
+        )
+    return notes
+
+
+def _quality_report(cfg: TuneConfig, traces: Traces, values: list[float], out: Path) -> tuple[str, list[str]]:
+    from sct_core.evaluation.tune_plots import quality_plot
+
+    data = QualityData.from_traces(traces)
+    evaluated = np.isfinite(data.min_quality)
+    notes = []
+    if not evaluated.any():
+        raise ValueError(
+            "no trajectory quality in these traces: the controller scores the path only with module A+B "
+            "on (record with --modules ab and an empty memory, or once every row is scored)"
+        )
+    if (~evaluated).any():
+        notes.append(
+            f"{int((~evaluated).sum())} episode(s) ended before the window filled (gate never opens)"
+        )
+    if data.perturbed.any():
+        notes.append(
+            f"{int(data.perturbed.sum())} of {data.num_episodes} episodes were perturbed: their outcome (the "
+            "failure label) and any later quality depend on the recorded threshold; the AUROC and "
+            "recommendation are biased. Record without perturbation (modules none/c, or ab with no memory)."
+        )
+    score = np.where(evaluated, -data.min_quality, -np.inf)
+    score = np.where(np.isfinite(score), score, np.nanmin(score[evaluated]) - 1.0)
+    au = auroc(score, data.failure)
+    sel = select_half(data.episode_ids)
+    js = [youden(data.subset(sel), v) for v in values]
+    finite = [i for i, j in enumerate(js) if not math.isnan(j)]
+    lines = [
+        f"Episodes: {data.num_episodes} ({int(data.failure.sum())} failures). Low quality as a predictor "
+        f"of failure: AUROC {au:.3f}."
+    ]
+    pick = None
+    if finite:
+        i = max(finite, key=lambda i: (js[i], -i))
+        pick = values[i]
+        rep = data.subset(~sel)
+        lines.append(
+            f"Recommended quality_threshold = {pick:g} (highest Youden J {js[i]:.3f} on the select half); "
+            f"on the report half (n = {rep.num_episodes}) J = {youden(rep, pick):.3f}, gate rate "
+            f"{_pct(gate_rate(rep, pick))} %."
+        )
+    else:
+        lines.append("No recommendation: the select half lacks successes or failures.")
+    rows = [
+        "| quality_threshold | gate % | gate % among failures | gate % among successes |",
+        "|---|---|---|---|",
+    ]
+    fail, succ = data.subset(data.failure), data.subset(~data.failure)
+    for v in values:
+        star = " *" if v == pick else ""
+        rows.append(
+            f"| {v:g}{star} | {_pct(gate_rate(data, v))} | {_pct(gate_rate(fail, v))} | "
+            f"{_pct(gate_rate(succ, v))} |"
+        )
+    plot = quality_plot(values, data, out / "tune-quality_threshold.png", pick)
+    return "\n\n".join([" ".join(lines), "\n".join(rows), f"![quality]({plot.name})"]), notes
+
+
+def tune(cfg: TuneConfig, command: str = "") -> str:
+    """Run the analysis of `cfg`, write OUT/tune.md and the plots, and return the Markdown."""
+    chosen = (("modules", cfg.modules), ("row", cfg.row), ("protocol", cfg.protocol))
+    select = {k: v for k, v in chosen if v is not None}
+    traces = load_traces(cfg.source, **select)
+    traces = _without_errors(traces)
+    values = _values(cfg)
+    out = cfg.out or (cfg.source if cfg.source.is_dir() else cfg.source.parent) / f"tune-{cfg.param}"
+    if cfg.param == "quality_threshold":
+        body, notes = _quality_report(cfg, traces, values, out)
+    else:
+        body, notes = _stop_report(cfg, traces, values, out)
+    head = f"Command: `{command}`\n\n" if command else ""
+    run = traces.episode_values
+    desc = (
+        f"Traces: {', '.join(traces.sources)} (env {run('env')[0]}, protocol {run('protocol')[0]}, "
+        f"modules {run('modules')[0]}, config {run('config_hash')[0]})."
+    )
+    warn = "".join(f"\n\n> note: {n}" for n in notes)
+    text = f"{head}{desc}{warn}\n\n{body}\n"
+    atomic_write_text(out / "tune.md", text)
+    return text
+
+
+def _without_errors(traces: Traces) -> Traces:
+    ok_ep = traces.episode_values("outcome") != "error"
+    if ok_ep.all():
+        return traces
+    keep = np.repeat(ok_ep, traces.lengths)
+    cols = {k: v[keep] for k, v in traces.columns.items()}
+    starts = np.concatenate([[0], np.cumsum(traces.lengths[ok_ep])])
+    print(f"tune: leaving out {int((~ok_ep).sum())} episode(s) that ended in an error", file=sys.stderr)
+    return Traces(cols, starts, traces.sources)
+
+
+def main(argv: list[str], prog: str = "vla-sct tune") -> int:
+    try:
+        cfg = tyro.cli(TuneConfig, args=argv, prog=prog)
+    except ValueError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        text = tune(cfg, " ".join([prog, *argv]))
+    except ValueError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    print(text)
+    return 0

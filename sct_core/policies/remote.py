@@ -75,7 +75,8 @@ class RemotePolicyConfig:
 
     @property
     def step_deadline_s(self) -> float:
-        """Wall-clock bound of one act() call, retries and backoff included."""
+        """Wall-clock bound of one act() call, retries and backoff included (by default every
+        attempt gets its whole `timeout_s`)."""
         if self.deadline_s is not None:
             return self.deadline_s
         return (self.retries + 1) * self.timeout_s + self.backoff_s * (2**self.retries - 1)
@@ -134,7 +135,7 @@ class RemotePolicy:
         attempt, last = 0, ""
         while True:
             now = time.monotonic()
-            limit = min(cfg.timeout_s, deadline - now)
+            limit = cfg.timeout_s if cfg.deadline_s is None else min(cfg.timeout_s, deadline - now)
             if limit <= 0:
                 break
             try:

@@ -8,7 +8,8 @@ convention (0 close, 1 open) whatever the policy, so one client post-processing 
   with deploy.py) and `unnorm_key` may be chosen per request.
 - `--policy scripted`: the privileged stand-in, which needs the vla-sct extension fields (`episode`,
   `state`); our client sends them after `GET /health` says `needs_state`. One policy instance per
-  episode id (bounded, oldest evicted), so several evaluation workers can share a server.
+  episode id (bounded, least recently used evicted), so several evaluation workers can share a
+  server; a request of an evicted episode gets 409 with the reason (its policy state is gone).
 
 Malformed requests get 400 (unreadable JSON), 413 (body over `--max-body-mb`) or 422 (missing or
 ill-shaped fields) with a `detail` message, and the server keeps serving. Model calls are
@@ -114,17 +115,27 @@ class ServedStateful:
     def __init__(self, name: str, make: Callable[[ActionSpec], Policy], max_sessions: int = 64):
         self.name, self._make, self._max = name, make, max_sessions
         self._sessions: OrderedDict[str, Policy] = OrderedDict()
+        self._evicted: OrderedDict[str, None] = OrderedDict()  # recent evictions, to answer 409
 
     def answer(self, request: ActRequest) -> np.ndarray:
         episode_id, seed, task, action_spec = episode_from_request(request)
         obs = observation_from_request(request)
         policy = self._sessions.get(episode_id)
+        if policy is None and episode_id in self._evicted:
+            reason = (
+                f"session {episode_id} was evicted: more than --max-sessions={self._max} episodes"
+                " ran at once, so its policy state is gone; restart the episode or raise --max-sessions"
+            )
+            log.warning("answering 409 to an evicted session still in use: %s", reason)
+            raise ProtocolError(reason, status=409)
         if policy is None:
             policy = self._make(action_spec)
             policy.reset(task, seed)
             self._sessions[episode_id] = policy
             while len(self._sessions) > self._max:
-                self._sessions.popitem(last=False)
+                self._evicted[self._sessions.popitem(last=False)[0]] = None
+            while len(self._evicted) > 64 * self._max:
+                self._evicted.popitem(last=False)
         self._sessions.move_to_end(episode_id)
         return gripper_from_env(policy.act(obs))
 

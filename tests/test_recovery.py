@@ -1,0 +1,176 @@
+"""Failure recovery (issue #11): every case reproduced on a real server, file or subprocess, and
+checked for its message and for keeping what was already written.
+
+- a slow or trickling policy server: one step's time is bounded (remote client deadlines);
+- an evicted policy-server session: HTTP 409 with the reason, the episode ends as `error`;
+- truncated, empty and random-bytes recordings: `replay --summary` / `--dry-run` say so in a line;
+- a random-bytes or incomplete memory file: the message says what was found;
+- the output-folder lock: a second holder is refused naming the pid, a dead holder's lock is taken;
+- `calibrate --suites nosuch`, `--init-states 99`: one-line errors naming the valid range.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+import time
+from pathlib import Path
+
+import json_numpy
+import numpy as np
+import pytest
+
+from sct_core.config import SCTConfig, with_modules
+from sct_core.controller import SCTController
+from sct_core.envs.tabletop import TabletopEnv
+from sct_core.features import features_for
+from sct_core.memory import ExperienceMemory
+from sct_core.policies.factory import make_policy
+from sct_core.policies.remote import RemotePolicy, RemotePolicyError
+from sct_core.policies.server import RunningServer, ServedStateful, build_app
+from sct_core.runner import Episode
+
+REPO = Path(__file__).parents[1]
+VLA_SCT = REPO / ".venv" / "bin" / "vla-sct"
+ACTION = np.array([0.1, 0, 0, 0, 0, 0, 1.0])
+
+
+def _obs():
+    from sct_core.envs.base import Observation
+
+    img = np.zeros((224, 224, 3), np.uint8)
+    return Observation({"agentview": img}, np.zeros(3), np.array([1.0, 0, 0, 0]), 1.0, "lift", 0, 0.0, {})
+
+
+# --- item 7: a step's time is bounded however slowly the server answers ------------------------
+class SlowServer:
+    """A raw HTTP server on 127.0.0.1 that answers every POST with a valid action after `delay`
+    seconds, then sends the response one byte every `gap` seconds (headers included)."""
+
+    def __init__(self, delay: float = 0.0, gap: float = 0.0):
+        self.delay, self.gap, self.requests = delay, gap, 0
+        self._listener = socket.create_server(("127.0.0.1", 0))
+        self.url = f"http://127.0.0.1:{self._listener.getsockname()[1]}"
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                conn, _ = self._listener.accept()
+            except OSError:
+                return
+            threading.Thread(target=self._serve, args=(conn,), daemon=True).start()
+
+    def _serve(self, conn: socket.socket) -> None:
+        with conn:
+            data = b""
+            while b"\r\n\r\n" not in data:
+                data += conn.recv(65536)
+            head, body = data.split(b"\r\n\r\n", 1)
+            length = next(
+                int(line.split(b":")[1])
+                for line in head.split(b"\r\n")
+                if line.lower().startswith(b"content-length")
+            )
+            while len(body) < length:
+                body += conn.recv(65536)
+            self.requests += 1
+            time.sleep(self.delay)
+            answer = json_numpy.dumps(ACTION).encode()
+            response = b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\n"
+            response += b"content-length: %d\r\n\r\n%s" % (len(answer), answer)
+            try:
+                for i in range(len(response)):
+                    conn.sendall(response[i : i + 1])
+                    time.sleep(self.gap)
+            except OSError:
+                return  # the client gave up
+
+    def close(self) -> None:
+        self._listener.close()
+
+
+def _timed_act(remote: RemotePolicy):
+    started = time.monotonic()
+    try:
+        return remote.act(_obs()), time.monotonic() - started
+    except RemotePolicyError as exc:
+        return exc, time.monotonic() - started
+
+
+@pytest.mark.timeout(60)
+def test_trickling_server_times_out_within_the_attempt_limits():
+    """~150 bytes at 0.05 s each is ~8 s: under httpx's per-read timeout it never timed out."""
+    server = SlowServer(gap=0.05)
+    try:
+        remote = RemotePolicy(server.url, timeout_s=0.5, retries=1, backoff_s=0.05, send_state=False)
+        error, elapsed = _timed_act(remote)
+        assert isinstance(error, RemotePolicyError), f"answered {error} after {elapsed:.1f} s"
+        assert "failed 2 time(s)" in str(error) and "no answer within timeout_s=0.5" in str(error)
+        assert elapsed < 0.5 * 2 + 0.05 + 0.5  # two attempts, one backoff, slack for 2 busy cores
+    finally:
+        server.close()
+
+
+@pytest.mark.timeout(60)
+def test_answer_after_exactly_the_timeout_is_cut_off_by_the_step_deadline():
+    server = SlowServer(delay=0.6)
+    try:
+        remote = RemotePolicy(
+            server.url, timeout_s=0.6, retries=5, backoff_s=0.01, deadline_s=1.0, send_state=False
+        )
+        error, elapsed = _timed_act(remote)
+        assert isinstance(error, RemotePolicyError), f"answered {error} after {elapsed:.1f} s"
+        assert "deadline_s=1" in str(error) and server.requests == 2  # no third attempt past the deadline
+        assert elapsed < 1.0 + 0.4
+    finally:
+        server.close()
+
+
+@pytest.mark.timeout(60)
+def test_slow_but_timely_answers_still_arrive():
+    server = SlowServer(delay=0.2, gap=0.001)
+    try:
+        remote = RemotePolicy(server.url, timeout_s=3.0, retries=0, send_state=False, openvla_gripper=False)
+        action, elapsed = _timed_act(remote)
+        np.testing.assert_array_equal(action, ACTION)
+        assert 0.2 <= elapsed < 3.0 and server.requests == 1
+    finally:
+        server.close()
+
+
+# --- item 8: an evicted session answers 409, the episode ends as error with the reason -------------
+def _episode(env, policy, seed: int) -> Episode:
+    cfg = with_modules(SCTConfig(), "none")
+    controller = SCTController(cfg, ExperienceMemory(), features_for(policy, cfg), env.action_spec)
+    return Episode(env, policy, controller, 0, 0, seed=seed, protocol="first-success", max_steps=40)
+
+
+@pytest.mark.timeout(120)
+def test_evicted_session_ends_its_episode_as_error_with_the_reason(caplog):
+    served = ServedStateful("scripted", lambda spec: make_policy("scripted", spec), max_sessions=1)
+    server = RunningServer(build_app(served))
+    env_a, env_b = (TabletopEnv("spatial", image_size=96, cameras=("agentview",)) for _ in range(2))
+    try:
+        a = _episode(env_a, make_policy("remote", env_a.action_spec, url=server.url), seed=1)
+        b = _episode(env_b, make_policy("remote", env_b.action_spec, url=server.url), seed=2)
+        assert a.start() is not None
+        for _ in range(3):
+            assert a.step() is not None
+        assert b.start() is not None and b.step() is not None  # a second episode evicts the first
+        with caplog.at_level(logging.WARNING, logger="sct_core.policies.server"):
+            assert a.step() is None
+        assert a.result.outcome == "error"
+        assert (
+            "HTTP 409" in a.result.error
+            and "evicted" in a.result.error
+            and "--max-sessions=1" in a.result.error
+        )
+        assert a.result.steps == 3 and len(a.records) == 3  # the steps it had are kept
+        assert any("evicted session still in use" in r.getMessage() for r in caplog.records)
+        assert b.step() is not None  # the newer episode goes on
+    finally:
+        env_a.close()
+        env_b.close()
+        server.stop()

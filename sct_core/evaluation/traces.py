@@ -190,10 +190,10 @@ class TraceRecorder:
         if self._info is None:  # the episode failed before it started: nothing to keep
             return
         info = {**self._info, "outcome": result.outcome}
-        cols = list(zip(*self._rows)) if self._rows else [() for _ in STEP_COLUMNS]
+        cols = list(zip(*self._rows, strict=True)) if self._rows else [() for _ in STEP_COLUMNS]
         steps = {
             name: np.asarray(col, dtype=np.dtype(kind if kind != "bool" else np.bool_))
-            for (name, kind), col in zip(STEP_COLUMNS.items(), cols)
+            for (name, kind), col in zip(STEP_COLUMNS.items(), cols, strict=True)
         }
         self.episodes.append(EpisodeTrace(info, steps))
         self._info, self._rows = None, []
@@ -316,7 +316,7 @@ class Traces:
 def _describe_runs(groups: dict[tuple, int]) -> str:
     lines = []
     for key, n in sorted(groups.items()):
-        desc = ", ".join(f"{k}={v or '-'}" for k, v in zip(RUN_KEYS, key))
+        desc = ", ".join(f"{k}={v or '-'}" for k, v in zip(RUN_KEYS, key, strict=True))
         lines.append(f"  {desc}: {n} episode(s)")
     return "\n".join(lines)
 
@@ -347,6 +347,7 @@ def load_traces(source: str | Path, **select: str) -> Traces:
         tables.append(pf.read(columns=list(STEP_COLUMNS) + list(EPISODE_COLUMNS)))
     table = pa.concat_tables([t.cast(_decoded(t.schema)) for t in tables])
     cols = {name: table.column(name).to_numpy() for name in table.column_names}
+    cols["file"] = np.repeat(np.arange(len(tables)), [len(t) for t in tables])
     for name, kind in EPISODE_COLUMNS.items():
         if kind == "string":
             cols[name] = np.asarray(cols[name], dtype=object)
@@ -357,7 +358,7 @@ def load_traces(source: str | Path, **select: str) -> Traces:
     starts = _episode_starts(cols, source)
     first = starts[:-1]
     groups: dict[tuple, int] = {}
-    for key in zip(*(cols[k][first] for k in RUN_KEYS)):
+    for key in zip(*(cols[k][first] for k in RUN_KEYS), strict=True):
         groups[key] = groups.get(key, 0) + 1
     if not groups:
         chosen = ", ".join(f"{k}={v}" for k, v in select.items())
@@ -388,7 +389,9 @@ def _episode_starts(cols: dict[str, np.ndarray], source: Path) -> np.ndarray:
     n = len(ids)
     if n == 0:
         return np.zeros(1, dtype=np.int64)
-    change = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+    # a new episode starts where the id changes, a file starts, or the step count restarts
+    new = (ids[1:] != ids[:-1]) | (cols["file"][1:] != cols["file"][:-1]) | (cols["step"][1:] == 0)
+    change = np.flatnonzero(new) + 1
     starts = np.concatenate([[0], change, [n]]).astype(np.int64)
     firsts = ids[starts[:-1]]
     if len(set(firsts)) != len(firsts):

@@ -345,13 +345,10 @@ def load_traces(source: str | Path, **select: str) -> Traces:
             raise ValueError(f"{path} is not a readable parquet file: {exc}") from None
         _check_schema(pf.schema_arrow, path)
         tables.append(pf.read(columns=list(STEP_COLUMNS) + list(EPISODE_COLUMNS)))
-    table = pa.concat_tables([t.cast(_decoded(t.schema)) for t in tables])
-    cols = {name: table.column(name).to_numpy() for name in table.column_names}
+    per_file = [_numpy_columns(t) for t in tables]
+    cols = {name: np.concatenate([c[name] for c in per_file]) for name in per_file[0]}
     cols["file"] = np.repeat(np.arange(len(tables)), [len(t) for t in tables])
-    for name, kind in EPISODE_COLUMNS.items():
-        if kind == "string":
-            cols[name] = np.asarray(cols[name], dtype=object)
-    keep = np.ones(len(table), dtype=bool)
+    keep = np.ones(len(cols["step"]), dtype=bool)
     for k, v in select.items():
         keep &= cols[k] == str(v)
     cols = {k: v[keep] for k, v in cols.items()}
@@ -374,13 +371,22 @@ def load_traces(source: str | Path, **select: str) -> Traces:
     return Traces(cols, starts, tuple(str(f) for f in files))
 
 
-def _decoded(schema):
+def _numpy_columns(table) -> dict[str, np.ndarray]:
+    """Numpy arrays of a trace table; string columns as object arrays, decoded through their
+    dictionary (a lookup per distinct value, not per row)."""
     import pyarrow as pa
 
-    fields = [
-        pa.field(f.name, f.type.value_type if pa.types.is_dictionary(f.type) else f.type) for f in schema
-    ]
-    return pa.schema(fields)
+    out = {}
+    for name in table.column_names:
+        col = table.column(name).combine_chunks()
+        if pa.types.is_dictionary(col.type):
+            values = np.asarray(col.dictionary.to_pylist(), dtype=object)
+            out[name] = values[col.indices.to_numpy(zero_copy_only=False)]
+        elif pa.types.is_string(col.type):
+            out[name] = np.asarray(col.to_pylist(), dtype=object)
+        else:
+            out[name] = col.to_numpy(zero_copy_only=False)
+    return out
 
 
 def _episode_starts(cols: dict[str, np.ndarray], source: Path) -> np.ndarray:

@@ -12,7 +12,11 @@ checked for its message and for keeping what was already written.
 from __future__ import annotations
 
 import logging
+import os
+import re
 import socket
+import struct
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -29,6 +33,7 @@ from sct_core.memory import ExperienceMemory
 from sct_core.policies.factory import make_policy
 from sct_core.policies.remote import RemotePolicy, RemotePolicyError
 from sct_core.policies.server import RunningServer, ServedStateful, build_app
+from sct_core.recording import read_recording
 from sct_core.runner import Episode
 
 REPO = Path(__file__).parents[1]
@@ -174,3 +179,101 @@ def test_evicted_session_ends_its_episode_as_error_with_the_reason(caplog):
         env_a.close()
         env_b.close()
         server.stop()
+
+
+# --- item 14: truncated, empty and random-bytes recordings -------------------------------------------
+def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    return subprocess.run(
+        [str(VLA_SCT), *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO
+    )
+
+
+def _one_line_error(proc: subprocess.CompletedProcess, *fragments: str) -> None:
+    assert proc.returncode != 0, proc.stdout
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    for fragment in fragments:
+        assert fragment in proc.stderr, proc.stderr
+
+
+@pytest.fixture(scope="module")
+def inline_env():
+    from test_recording import InlineEnv
+
+    from sct_core.envs.rendering import close_renderer
+
+    env = InlineEnv()
+    yield env
+    close_renderer(env.renderer)
+
+
+@pytest.fixture(scope="module")
+def episode_files(inline_env, tmp_path_factory):
+    """A finished (compacted) 14-step recording, and the bytes of an open one (flushed each step)."""
+    from test_recording import record_episode, simulate
+
+    records = simulate(inline_env, 14)
+    folder = tmp_path_factory.mktemp("rrd")
+    finished = record_episode(inline_env, records, folder / "finished").path
+    open_ = record_episode(inline_env, records, folder / "open", end=False, flush_every=1)
+    open_bytes = open_.path.read_bytes()  # what a killed process leaves: no end marker
+    open_.close()
+    return finished, open_bytes
+
+
+def test_replay_of_a_truncated_recording_says_where_it_ends(episode_files, tmp_path):
+    finished, open_bytes = episode_files
+    cut = tmp_path / "cut.rrd"
+    data = finished.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.75)])
+    summary = _cli("replay", str(cut), "--summary")
+    assert summary.returncode == 0 and "Traceback" not in summary.stderr, summary.stderr
+    assert re.search(r"truncated (after step \d+|before step 0)", summary.stdout), summary.stdout
+    assert "outcome unknown" in summary.stdout and "failure after 14 steps" not in summary.stdout
+    dry = _cli("replay", str(cut), "--dry-run")
+    assert dry.returncode == 1 and "truncated" in dry.stderr and dry.stdout.split()[-1] == str(cut)
+
+    # a file cut while its episode was written keeps every whole step, and says which was last
+    cut.write_bytes(open_bytes[: int(len(open_bytes) * 0.75)])
+    rec = read_recording(cut)
+    assert 0 < rec.num_steps < 14 and list(rec.steps) == list(range(rec.num_steps))
+    summary = _cli("replay", str(cut), "--summary")
+    assert f"truncated after step {rec.steps[-1]}, outcome unknown" in summary.stdout, summary.stdout
+    assert f"logged        {rec.num_steps} steps" in summary.stdout
+
+    # cut between two messages after its outcome record: the outcome is there, steps are missing
+    boundaries, offset = [], 12
+    while offset < len(data):
+        offset += 16 + struct.unpack_from("<QQ", data, offset)[1]  # RRF2 framing: kind, length
+        boundaries.append(offset)
+    for end in reversed(boundaries[:-1]):
+        cut.write_bytes(data[:end])
+        rec = read_recording(cut)
+        if rec.num_steps < 14 and rec.outcome is not None:
+            break
+    else:
+        pytest.fail("no cut between messages keeps the outcome and loses steps")
+    assert f"{rec.num_steps} of the 14 steps it counts" in rec.truncation
+    assert "outcome record says failure after 14 steps" in _cli("replay", str(cut), "--summary").stdout
+
+    # the whole file is complete
+    dry = _cli("replay", str(finished), "--dry-run")
+    assert dry.returncode == 0 and "complete, 14 steps, outcome failure" in dry.stderr, dry.stderr
+    assert read_recording(finished).truncation is None
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"", "is empty (0 bytes)"),
+        (bytes(range(256)) * 20, "is not an .rrd file"),
+        (b"RRF2" + bytes(range(7, 256)) * 20, "holds no readable recording"),
+    ],
+    ids=["empty", "random", "rrd-header-then-garbage"],
+)
+@pytest.mark.parametrize("flag", ["--summary", "--dry-run"])
+def test_replay_of_a_file_that_is_no_recording_is_one_line(tmp_path, content, message, flag):
+    path = tmp_path / "bad.rrd"
+    path.write_bytes(content)
+    _one_line_error(_cli("replay", str(path), flag), "vla-sct replay:", str(path), message)
+    assert path.read_bytes() == content  # checking never touches the file

@@ -1,7 +1,10 @@
 """Read a recorded episode back from its `.rrd` file without a viewer (`rerun.chunk.RrdReader`).
 
 Used by `vla-sct replay --summary` and by the tests that compare a file with the step records
-that produced it. A file whose episode was interrupted reads back up to its last flushed step.
+that produced it. A file whose episode was interrupted reads back up to its last flushed step, and
+`Recording.truncation` says so ("truncated after step N, outcome unknown: ..."); a file that is no
+recording at all (empty, random bytes, cut before the episode's first record) raises
+`RecordingError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -51,10 +54,34 @@ class Recording:
     body_quaternions: dict[str, np.ndarray]  # body name -> (N, 4) wxyz, held likewise
     events: tuple[Event, ...]
     components: dict[str, frozenset[str]]  # every entity -> the components logged to it
+    cut_bytes: int  # trailing bytes of a message cut off mid-write (0: the file ends cleanly)
 
     @property
     def num_steps(self) -> int:
         return int(self.steps.size)
+
+    @property
+    def truncation(self) -> str | None:
+        """Why the file does not hold the whole episode, in one line; None when it does (an outcome
+        record, every step it counts, no message cut off)."""
+        out = self.outcome
+        if out is not None and not self.cut_bytes and self.num_steps >= out["steps"]:
+            return None
+        where = f"after step {self.steps[-1]}" if self.num_steps else "before step 0"
+        cut = "the file ends inside a message (cut off while written or copied)"
+        if out is None:
+            why = (
+                cut if self.cut_bytes else "the episode was interrupted before it ended, or the file was cut"
+            )
+            return f"truncated {where}, outcome unknown: {why}"
+        why = (
+            cut
+            if self.cut_bytes
+            else f"{self.num_steps} of the {out['steps']} steps it counts are in the file"
+        )
+        return (
+            f"truncated {where}: {why}; its outcome record says {out['outcome']} after {out['steps']} steps"
+        )
 
     def camera_frames(self, name: str) -> dict[int, np.ndarray]:
         """Step -> decoded uint8 RGB frame of camera `name`, however it was stored (empty if
@@ -99,20 +126,34 @@ _MESSAGE_HEADER = struct.Struct("<QQ")  # message kind, payload length
 _END_OF_STREAM = 0
 
 
-def complete_prefix(path: Path) -> int:
-    """Byte length of the file header plus every whole message before any end-of-stream marker:
-    what can still be read from a file cut off while it was written (RRF2 framing, rerun 0.41)."""
+class RecordingError(ValueError):
+    """A file that cannot be read as an episode recording; the message is one line."""
+
+
+def _framing(path: Path) -> tuple[int, int]:
+    """(byte length of the file header plus every whole message before any end-of-stream marker,
+    trailing bytes of a message cut off mid-write: 0 after an end marker or a whole last message)."""
     data = Path(path).read_bytes()
+    if not data:
+        raise RecordingError(f"{path} is empty (0 bytes): no recording was written to it")
     if data[:4] != b"RRF2":
-        raise ValueError(f"{path} is not an .rrd file (starts with {data[:4]!r})")
+        raise RecordingError(f"{path} is not an .rrd file (starts with {data[:4]!r}, not b'RRF2')")
     offset = _FILE_HEADER
     while offset + _MESSAGE_HEADER.size <= len(data):
         kind, length = _MESSAGE_HEADER.unpack_from(data, offset)
         end = offset + _MESSAGE_HEADER.size + length
-        if kind == _END_OF_STREAM or end > len(data):
+        if kind == _END_OF_STREAM:
+            return offset, 0  # what follows is the footer (the chunk manifest), if anything
+        if end > len(data):
             break
         offset = end
-    return offset
+    return offset, len(data) - offset
+
+
+def complete_prefix(path: Path) -> int:
+    """Byte length of the file header plus every whole message before any end-of-stream marker:
+    what can still be read from a file cut off while it was written (RRF2 framing, rerun 0.41)."""
+    return _framing(path)[0]
 
 
 def open_rrd(path: str | Path) -> RrdReader:
@@ -128,26 +169,34 @@ def _read_chunks(path: Path):
     return reader.recordings(), list(reader.stream())
 
 
-def _chunks(path: Path):
-    """The recording's chunks; a file cut off mid-message is read up to its last whole message."""
+def _chunks(path: Path, whole: int):
+    """The recording's chunks; a file cut off mid-message is read up to its last whole message
+    (`whole` bytes)."""
     try:
-        return _read_chunks(path)
-    except RuntimeError:
-        cut = complete_prefix(path)
-        if cut >= path.stat().st_size:
-            raise  # nothing was cut off: the error is something else
-    with tempfile.TemporaryDirectory() as tmp:
-        prefix = Path(tmp) / path.name
-        with open(path, "rb") as src:
-            prefix.write_bytes(src.read(cut))
-        return _read_chunks(prefix)
+        try:
+            return _read_chunks(path)
+        except RuntimeError:
+            if whole >= path.stat().st_size:
+                raise  # nothing was cut off: the error is something else
+        with tempfile.TemporaryDirectory() as tmp:
+            prefix = Path(tmp) / path.name
+            with open(path, "rb") as src:
+                prefix.write_bytes(src.read(whole))
+            return _read_chunks(prefix)
+    except (RuntimeError, ValueError) as exc:  # rerun's reader: bad encoding, no recording store
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise RecordingError(
+            f"{path} holds no readable recording ({whole} bytes of whole messages): {reason}"
+        ) from None
 
 
 def _scan(path: Path):
-    """Static component values and per-entity temporal rows of the file's recording store."""
-    entries, chunks = _chunks(path)
+    """Static component values, per-entity temporal rows of the file's recording store, and the
+    trailing bytes lost to a message cut off mid-write."""
+    whole, cut_bytes = _framing(path)
+    entries, chunks = _chunks(path, whole)
     if not entries:
-        raise ValueError(f"{path} holds no recording")
+        raise RecordingError(f"{path} holds no recording (cut before its first record?)")
     static: dict[tuple[str, str], object] = {}
     temporal: dict[str, list[Row]] = defaultdict(list)
     components: dict[str, set[str]] = defaultdict(set)
@@ -171,7 +220,7 @@ def _scan(path: Path):
         for i in range(rb.num_rows):
             values = {n: v for n, c in columns.items() if (v := _cell(c, i)) is not None}
             temporal[entity].append((int(steps[i]), row_ids[i], float(times[i]), values))
-    return entries[0], static, temporal, components
+    return entries[0], static, temporal, components, cut_bytes
 
 
 def _json_doc(static: dict, entity: str) -> dict | None:
@@ -245,11 +294,11 @@ def blueprint_views(path: str | Path) -> list[tuple[str, str]]:
 
 
 def read_recording(path: str | Path) -> Recording:
-    """Parse one episode file written by `EpisodeRecorder`."""
+    """Parse one episode file written by `EpisodeRecorder` (`RecordingError` if it is none)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"recording file not found: {path}")
-    entry, static, rows, components = _scan(path)
+    entry, static, rows, components, cut_bytes = _scan(path)
     temporal = {e: _latest_per_step(r) for e, r in rows.items()}
     status = temporal.get(E.STATUS, {})
     steps = np.array(sorted(status), dtype=np.int64)
@@ -302,4 +351,5 @@ def read_recording(path: str | Path) -> Recording:
         body_quaternions=quaternions,
         events=events,
         components={e: frozenset(c) for e, c in components.items()},
+        cut_bytes=cut_bytes,
     )

@@ -1,5 +1,7 @@
-"""`vla-sct replay FILE [--summary]`: open a recorded episode in the Rerun viewer that ships
-with rerun-sdk, or print what the file holds (metadata, outcome, key events) without a viewer."""
+"""`vla-sct replay FILE [--summary | --dry-run]`: open a recorded episode in the Rerun viewer that
+ships with rerun-sdk, print what the file holds (metadata, outcome, key events) without a viewer,
+or check the file and print the viewer command. A truncated file says where it ends ("truncated
+after step N, outcome unknown"); a file that is no recording gets one line and exit status 1."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import numpy as np
 import tyro
 
 from sct_core.recording.entities import camera_entity
-from sct_core.recording.reader import Recording, read_recording
+from sct_core.recording.reader import Recording, RecordingError, read_recording
 
 
 @dataclass(frozen=True)
@@ -24,7 +26,8 @@ class ReplayConfig:
     summary: bool = False
     """print metadata, outcome and key events read back from the file; no viewer"""
     dry_run: bool = False
-    """print the viewer command instead of running it"""
+    """check the file (one line: complete or where it is truncated) and print the viewer command
+    instead of running it; exit status 1 if the file is truncated or no recording"""
 
     def __post_init__(self) -> None:
         path = Path(self.file)
@@ -75,8 +78,10 @@ def summarize(rec: Recording) -> str:
         span += f" (step {rec.steps[0]}..{rec.steps[-1]}, sim time {rec.sim_time[-1]:.2f} s)"
     lines.append(f"  logged        {span}")
     out = rec.outcome
+    if rec.truncation:
+        lines.append(f"  file          {rec.truncation}")
     if out is None:
-        lines.append("  outcome       none: the episode was interrupted before it ended")
+        lines.append("  outcome       unknown: the file has no end-of-episode record")
     else:
         lines.append(
             f"  outcome       {out['outcome']} after {out['steps']} steps;"
@@ -98,13 +103,27 @@ def summarize(rec: Recording) -> str:
     return "\n".join(lines)
 
 
+def check(rec: Recording) -> str:
+    """One line: the file holds the whole episode, or where and why it is truncated."""
+    if rec.truncation:
+        return f"{rec.path}: {rec.truncation}"
+    return f"{rec.path}: complete, {rec.num_steps} steps, outcome {rec.outcome['outcome']}"
+
+
 def main(argv: list[str], prog: str) -> int:
-    cfg = tyro.cli(ReplayConfig, args=argv, prog=prog)  # a bad FILE exits 2 with the reason
+    cfg = tyro.cli(ReplayConfig, args=argv, prog=prog)  # a missing or non-.rrd FILE exits 2
+    if cfg.summary or cfg.dry_run:
+        try:
+            rec = read_recording(cfg.file)
+        except RecordingError as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return 1
     if cfg.summary:
-        print(summarize(read_recording(cfg.file)))
+        print(summarize(rec))
         return 0
     cmd = viewer_command(Path(cfg.file))
     if cfg.dry_run:
+        print(check(rec), file=sys.stderr)
         print(" ".join(cmd))
-        return 0
+        return 1 if rec.truncation else 0
     return subprocess.call(cmd)

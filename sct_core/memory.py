@@ -207,6 +207,7 @@ class ExperienceMemory:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"memory file not found: {path}")
+        _check_is_zip(path)
         try:
             with np.load(path, allow_pickle=False) as npz:
                 data = {k: npz[k] for k in npz.files}  # read everything now: truncation shows here
@@ -220,7 +221,11 @@ class ExperienceMemory:
     def _from_arrays(cls, data: dict[str, np.ndarray], path: Path) -> ExperienceMemory:
         def need(key: str) -> np.ndarray:
             if key not in data:
-                raise MemoryFileError(f"{path}: missing entry {key!r}")
+                found = ", ".join(sorted(data)[:8]) + (", ..." if len(data) > 8 else "")
+                raise MemoryFileError(
+                    f"{path}: missing entry {key!r}: a .npz, but not a whole vla-sct memory"
+                    f" (it has {found or 'no entries'})"
+                )
             return data[key]
 
         version = need("format_version")
@@ -241,10 +246,35 @@ class ExperienceMemory:
         try:
             mem = cls(int(cap[0]), int(cap[1]))
             for i, t in enumerate(tasks.tolist()):
-                mem.extend(t, need(f"features_{i}"), need(f"actions_{i}"))
+                feats, acts = need(f"features_{i}"), need(f"actions_{i}")
+                if feats.ndim != 2 or acts.ndim != 2 or len(feats) != len(acts):
+                    raise MemoryFileError(
+                        f"{path}: inconsistent contents: task {t!r}: features_{i} {feats.shape} and"
+                        f" actions_{i} {acts.shape} must be (n, F) and (n, D) with the same n"
+                    )
+                mem.extend(t, feats, acts)
                 mem.add_images(t, need(f"images_{i}"))
         except MemoryFileError:
             raise
         except ValueError as exc:
             raise MemoryFileError(f"{path}: inconsistent contents: {exc}") from None
         return mem
+
+
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a member first, or an empty archive
+
+
+def _check_is_zip(path: Path) -> None:
+    """`MemoryFileError` saying what the file is when it is not a zip archive (an .npz is one);
+    np.load would call anything it does not recognise "pickled data"."""
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if not head:
+        raise MemoryFileError(f"{path}: empty file (0 bytes), not a memory .npz")
+    if head.startswith(b"\x93NUMPY"):
+        raise MemoryFileError(f"{path}: a single .npy array, not a memory .npz (a zip of arrays)")
+    if not head.startswith(_ZIP_MAGIC):
+        raise MemoryFileError(
+            f"{path}: not a memory .npz: a .npz is a zip archive (starts with b'PK'), this file starts"
+            f" with {head[:4]!r}"
+        )

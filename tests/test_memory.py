@@ -146,7 +146,7 @@ def test_missing_truncated_and_malformed_files(tmp_path):
             ExperienceMemory.load(bad)
     text = tmp_path / "text.npz"
     text.write_text("not a zip")
-    with pytest.raises(MemoryFileError, match="truncated or malformed"):
+    with pytest.raises(MemoryFileError, match="not a memory .npz.*starts with b'not '"):
         ExperienceMemory.load(text)
 
 

@@ -29,7 +29,7 @@ from sct_core.config import SCTConfig, with_modules
 from sct_core.controller import SCTController
 from sct_core.envs.tabletop import TabletopEnv
 from sct_core.features import features_for
-from sct_core.memory import ExperienceMemory
+from sct_core.memory import ExperienceMemory, MemoryFileError
 from sct_core.policies.factory import make_policy
 from sct_core.policies.remote import RemotePolicy, RemotePolicyError
 from sct_core.policies.server import RunningServer, ServedStateful, build_app
@@ -277,3 +277,52 @@ def test_replay_of_a_file_that_is_no_recording_is_one_line(tmp_path, content, me
     path.write_bytes(content)
     _one_line_error(_cli("replay", str(path), flag), "vla-sct replay:", str(path), message)
     assert path.read_bytes() == content  # checking never touches the file
+
+
+# --- item 15: a memory file that cannot be read says what was found --------------------------------
+def _memory_file(folder: Path) -> Path:
+    mem = ExperienceMemory()
+    rng = np.random.default_rng(0)
+    mem.extend("spatial/0", rng.normal(size=(5, 8)), rng.normal(size=(5, 7)))
+    mem.add_images("spatial/0", np.zeros((2, 16, 16, 3), np.uint8))
+    return mem.save(folder / "memory.npz")
+
+
+def _edited(path: Path, **changes) -> bytes:
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    for key, value in changes.items():
+        arrays.pop(key) if value is None else arrays.__setitem__(key, value)
+    edited = path.with_name("edited.npz")
+    np.savez(edited, **arrays)
+    return edited.read_bytes()
+
+
+def test_unreadable_memory_files_say_what_was_found(tmp_path):
+    good = _memory_file(tmp_path)
+    data = good.read_bytes()
+    npy = tmp_path / "x.npy"
+    np.save(npy, np.zeros(3))
+    cases = {
+        "random bytes": (bytes(range(3, 256)) * 40, ["not a memory .npz", "starts with b'\\x03\\x04"]),
+        "empty": (b"", ["empty file (0 bytes)"]),
+        "one .npy array": (npy.read_bytes(), ["a single .npy array"]),
+        "truncated zip": (data[: len(data) * 3 // 4], ["truncated or malformed"]),
+        "missing key": (_edited(good, format_version=None), ["missing entry 'format_version'", "actions_0"]),
+        "wrong version": (_edited(good, format_version=np.array(7)), ["format version 7", "expects 1"]),
+        "shape mismatch": (
+            _edited(good, actions_0=np.zeros((4, 7))),
+            ["features_0 (5, 8) and actions_0 (4, 7)"],
+        ),
+    }
+    for name, (content, fragments) in cases.items():
+        path = tmp_path / f"{name}.npz"
+        path.write_bytes(content)
+        with pytest.raises(MemoryFileError) as err:
+            ExperienceMemory.load(path)
+        message = str(err.value)
+        assert "pickled" not in message and "\n" not in message and str(path) in message, (name, message)
+        for fragment in fragments:
+            assert fragment in message, (name, message)
+        assert path.read_bytes() == content  # a failed load never rewrites the file
+    assert ExperienceMemory.load(good).num_steps("spatial/0") == 5

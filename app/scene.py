@@ -10,8 +10,10 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import viser
-import viser.transforms as vtf
 from mjviser import ViserMujocoScene
+
+from sct_core.envs.base import SceneInfo
+from sct_core.rotations import quat_to_matrix
 
 # Colours (RGB 0-255): chosen to read on viser's light background.
 EXECUTED = (31, 119, 180)
@@ -28,17 +30,24 @@ ARROW_METRES_PER_UNIT = 0.12
 
 
 def camera_pose(
-    model: mujoco.MjModel, data: mujoco.MjData, camera: str = "agentview", turn_deg: float = 35.0
+    model: mujoco.MjModel,
+    body_xpos: np.ndarray,
+    body_xquat: np.ndarray,
+    camera: str = "agentview",
+    turn_deg: float = 35.0,
 ):
     """Initial viewer camera: look at the objects (free-joint bodies; the model centre if none)
     from the direction of the policy's `camera`, turned `turn_deg` about +z for depth, 60 % farther.
-    Without that camera: from the front-right, above. `data` must be forwarded (an env after
-    reset). Returns (position, look_at), each (3,)."""
+    Without that camera: from the front-right, above. Body poses are a step record's (or the reset
+    frame's). Returns (position, look_at), each (3,)."""
+    xpos = np.asarray(body_xpos, dtype=np.float64)
     free = model.jnt_bodyid[model.jnt_type == mujoco.mjtJoint.mjJNT_FREE]
-    target = data.xpos[free].mean(axis=0) if len(free) else np.asarray(model.stat.center, dtype=float)
+    target = xpos[free].mean(axis=0) if len(free) else np.asarray(model.stat.center, dtype=float)
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
     if cam >= 0:
-        offset = 1.6 * (data.cam_xpos[cam] - target)
+        body = model.cam_bodyid[cam]  # a fixed camera sits at cam_pos in its body's frame
+        cam_xpos = xpos[body] + quat_to_matrix(body_xquat[body]) @ model.cam_pos[cam]
+        offset = 1.6 * (cam_xpos - target)
     else:
         offset = 1.6 * np.array([0.8, -0.45, 0.55]) / np.linalg.norm([0.8, -0.45, 0.55])
     a = np.deg2rad(turn_deg)
@@ -81,11 +90,11 @@ class SceneView:
 
     # -- model ----------------------------------------------------------------------------------
 
-    def ensure_model(self, model: mujoco.MjModel, data: mujoco.MjData, robosuite: bool = False) -> bool:
-        """Build the mjviser scene for `model` unless it is already drawn; True when (re)built.
-        `data` (forwarded) places the initial viewer camera. `robosuite` (LIBERO scenes): hide
-        geom group 0 (robosuite's collision geoms, drawn over the visual meshes of group 1) and
-        the site markers."""
+    def ensure_model(self, info: SceneInfo, body_xpos: np.ndarray, body_xquat: np.ndarray) -> bool:
+        """Build the mjviser scene for `info.model` unless it is already drawn; True when (re)built.
+        The body poses (the reset frame) place the initial viewer camera; `info` says which geom
+        groups and whether sites to hide (robosuite's collision geoms and site markers on LIBERO)."""
+        model = info.model
         if model is self._model:
             return False
         self.server.scene.reset()
@@ -94,9 +103,11 @@ class SceneView:
         self._light_rendering()
         # Our overlays are in world coordinates: the scene must not follow a robot link.
         self.mujoco.camera_tracking_enabled = False
-        if robosuite:
-            self.mujoco.geom_groups_visible[0] = False
-            self.mujoco.site_groups_visible[:] = [False] * len(self.mujoco.site_groups_visible)
+        if info.hidden_geom_groups or info.hide_sites:
+            for group in info.hidden_geom_groups:
+                self.mujoco.geom_groups_visible[group] = False
+            if info.hide_sites:
+                self.mujoco.site_groups_visible[:] = [False] * len(self.mujoco.site_groups_visible)
             # mjviser 0.0.14 offers no public way to apply these short of rebuilding every handle
             # (seconds for a LIBERO scene); this is what its own group checkboxes call.
             self.mujoco._sync_visibilities()
@@ -104,7 +115,7 @@ class SceneView:
         # Bodies driven by mocap are drawn from mocap arrays, ordered by mocap id.
         ids = np.flatnonzero(model.body_mocapid >= 0)
         self._mocap_bodies = ids[np.argsort(model.body_mocapid[ids])]
-        self._set_camera(model, data)
+        self._set_camera(model, body_xpos, body_xquat)
         self._add_overlays()
         return True
 
@@ -115,8 +126,8 @@ class SceneView:
         self.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.server.scene.configure_environment_map(None)
 
-    def _set_camera(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        position, look_at = (tuple(float(x) for x in v) for v in camera_pose(model, data))
+    def _set_camera(self, model: mujoco.MjModel, body_xpos: np.ndarray, body_xquat: np.ndarray) -> None:
+        position, look_at = (tuple(float(x) for x in v) for v in camera_pose(model, body_xpos, body_xquat))
         self.server.initial_camera.position = position
         self.server.initial_camera.look_at = look_at
         for client in self.server.get_clients().values():
@@ -147,7 +158,7 @@ class SceneView:
     def update_bodies(self, body_xpos: np.ndarray, body_xquat: np.ndarray) -> None:
         """Pose every body from a step record's (nbody, 3) positions and (nbody, 4) wxyz quats."""
         assert self.mujoco is not None, "ensure_model() first"
-        xmat = vtf.SO3(np.asarray(body_xquat, dtype=np.float64)).as_matrix()
+        xmat = quat_to_matrix(np.asarray(body_xquat, dtype=np.float64))
         pos = np.asarray(body_xpos, dtype=np.float64)
         self.mujoco.update_from_arrays(
             pos[None],

@@ -1,6 +1,7 @@
-"""The app's session: owns the env, policy, controller, memory and the current `Episode`, and one
-worker thread that runs everything that touches physics or drawing (play loop, steps, resets,
-warm-up) in order. GUI callbacks only enqueue work or change the config under the lock, so a
+"""The app's session: scheduling and controls. It owns the run's stack (built by
+`sct_core.stack`), the memory and the current `Episode`, and one worker thread that runs everything
+that touches physics or drawing (play loop, steps, resets, warm-up) in order; what the page shows
+is written by `AppView` alone. GUI callbacks only enqueue work or change the config under the lock, so a
 slider never races a step: a change lands between two steps and applies from the next one.
 
 One thread also because the env's offscreen OpenGL (EGL) context is bound to the thread that made
@@ -21,14 +22,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from app.layout import Page
 from app.view import AppView
-from app.wiring import build_controller, build_env, build_policy, default_memory_path, load_memory
-from sct_core.config import SCTConfig, replace_path, with_modules
-from sct_core.controller import task_key
+from sct_core.config import SCTConfig, replace_path
 from sct_core.memory import ExperienceMemory
-from sct_core.records import EpisodeResult, StepRecord
-from sct_core.runner import PROTOCOLS, Episode, episode_seed, find_task, run_episode_delta
+from sct_core.records import PROTOCOLS, EpisodeResult, StepRecord
+from sct_core.runner import Episode
+from sct_core.stack import RunSpec, Stack, build_stack, default_memory_path, load_memory
+from sct_core.warmup import run_warmup
 
 
 @dataclass(frozen=True)
@@ -52,16 +52,16 @@ class EpisodeChoice:
 
 @dataclass(frozen=True)
 class SessionOptions:
-    env_name: str = "embedded"
-    policy: str = "scripted"
-    policy_kwargs: dict = dataclasses.field(default_factory=dict)  # url, checkpoint_dir, unnorm_key
-    memory_path: Path | None = None  # None: one default file per suite (see wiring)
-    warmup_episodes: int = 4
+    spec: RunSpec  # the run: env, policy, SCT settings, memory file, warm-up count, recording
     learn_online: bool = False  # off: a re-run sees the same memory, so only the settings differ
 
-    def __post_init__(self) -> None:
-        if isinstance(self.warmup_episodes, bool) or self.warmup_episodes < 0:
-            raise ValueError(f"warmup_episodes must be >= 0, got {self.warmup_episodes!r}")
+    @property
+    def warmup_episodes(self) -> int:
+        return self.spec.warmup_episodes
+
+    def memory_path(self, suite: str) -> Path:
+        """`--memory`, else one default file per env and suite."""
+        return self.spec.memory or default_memory_path(self.spec.env, suite)
 
 
 def on_worker(method):
@@ -76,30 +76,12 @@ def on_worker(method):
     return wrapper
 
 
-def memory_summary(memory: ExperienceMemory, key: str, path: Path) -> str:
-    steps, images = memory.num_steps(key), memory.num_images(key)
-    note = "" if images else " — empty: press **Warm up**"
-    return (
-        f"**Memory** for `{key}`: {steps} success steps, {images} success images{note}  \n"
-        f"{len(memory.tasks())} task(s) in `{path}`"
-    )
-
-
 class Session:
-    def __init__(
-        self,
-        options: SessionOptions,
-        choice: EpisodeChoice,
-        config: SCTConfig,
-        recorder=None,
-        record_mode: str = "none",
-    ):
+    def __init__(self, options: SessionOptions, choice: EpisodeChoice, config: SCTConfig):
         self.options = options
-        self.page: Page | None = None  # see attach(): the page is built with this session as its Controls
-        self.view: AppView | None = None
+        self.view: AppView | None = None  # see attach(): the page is built with this session as its Controls
         self.choice, self.config = choice, config
-        self.recorder, self.record_mode = recorder, record_mode
-        self.env = self.policy = self.controller = None
+        self.stack: Stack | None = None
         self.episode: Episode | None = None
         self.memory = ExperienceMemory()
         self.memory_path = Path()
@@ -112,26 +94,25 @@ class Session:
         self._worker = threading.Thread(target=self._loop, name="vla-sct-session", daemon=True)
         self._worker.start()
 
-    def attach(self, page: Page, view: AppView) -> None:
-        self.page, self.view = page, view
+    def attach(self, view: AppView) -> None:
+        self.view = view
+
+    @property
+    def record_mode(self) -> str:
+        return self.options.spec.record
 
     # -- synchronous operations (worker thread or tests) ----------------------------------------
 
     @on_worker
     def open(self) -> None:
-        """Build env, policy, controller and memory for `choice.suite`; start a paused episode."""
+        """Build the stack (env, policy, controller, recorder) and memory for `choice.suite`;
+        start a paused episode."""
         with self._lock:
-            if self.env is not None:
-                self.env.close()
-            self.env = build_env(self.options.env_name, self.choice.suite)
-            self.policy = build_policy(
-                self.options.policy, self.env, self.options.env_name, **self.options.policy_kwargs
-            )
-            self.memory_path = self.options.memory_path or default_memory_path(
-                self.options.env_name, self.choice.suite
-            )
+            self._close_stack()
+            self.memory_path = self.options.memory_path(self.choice.suite)
             self.memory, note = load_memory(self.memory_path)
-            self.controller = build_controller(self.config, self.memory, self.env, self.policy)
+            spec = self.options.spec.replace(suite=self.choice.suite)
+            self.stack = build_stack(spec, memory=self.memory)
             self._show_memory(note)
             self.start_episode()
 
@@ -139,26 +120,16 @@ class Session:
     def start_episode(self) -> None:
         """A fresh episode for the current choice and config, paused before its first step."""
         with self._lock:
-            self.controller.update_config(self.config)
-            observers = (self.view,) + ((self.recorder,) if self.recorder is not None else ())
+            self.stack.controller.update_config(self.config)
+            recorder = self.stack.recorder
+            observers = (self.view,) + ((recorder,) if recorder is not None else ())
             c = self.choice
-            self.episode = Episode(
-                self.env,
-                self.policy,
-                self.controller,
-                c.task_id,
-                c.init_state,
-                c.seed,
-                c.protocol,
-                observers=observers,
-                env_name=self.options.env_name,
+            self.episode = self.stack.episode(
+                c.task_id, c.init_state, c.seed, observers=observers, protocol=c.protocol
             )
-            task = self.episode.task
-            self.page.episode.show_choice(
-                self.env.tasks(), c.task_id, c.init_state, task.num_init_states, c.seed, c.protocol, c.suite
-            )
+            self.view.show_choice(self.stack.tasks(), c, self.episode.task.num_init_states)
             self.episode.start()
-            self.page.recording.show(self._recording_path(), self.record_mode)
+            self.view.show_recording(self._recording_path(), self.record_mode)
             if self.episode.done:
                 self._finish()
 
@@ -208,35 +179,42 @@ class Session:
         """Change one SCT knob (dotted config path); the controller uses it from the next step."""
         with self._lock:
             self.config = replace_path(self.config, path, value)
-            if self.controller is not None:
-                self.controller.update_config(self.config)
+            if self.stack is not None:
+                self.stack.controller.update_config(self.config)
             return self.config
 
     @on_worker
     def warm_up(self, episodes: int | None = None) -> int:
-        """Fill the memory for the current task from bare-policy episodes on initial states
-        disjoint from the chosen one (counting down from the last); returns the successes."""
+        """Fill the memory for the current task from bare-policy episodes (`sct_core.warmup`'s
+        rule: initial states from the last down, never the chosen one); returns the successes.
+        The memory file is written only when an episode succeeded."""
         n = self.options.warmup_episodes if episodes is None else episodes
         with self._lock:
-            task = find_task(self.env, self.choice.task_id)
-            states = [s for s in range(task.num_init_states - 1, -1, -1) if s != self.choice.init_state][:n]
-            bare_cfg = with_modules(self.config, "none")
-            bare = build_controller(bare_cfg, ExperienceMemory(), self.env, self.policy)
-            successes = 0
-            progress = tqdm(states, desc=f"warm-up {task_key(task)}", unit="episode")
-            for k, state in enumerate(progress):
-                self.page.memory.show_progress(k, len(states), f"warming up: episode {k + 1}/{len(states)}…")
-                seed = episode_seed(self.choice.suite, task.task_id, state, self.choice.seed)
-                result, delta = run_episode_delta(
-                    self.env, self.policy, bare, task.task_id, state, seed, env_name=self.options.env_name
-                )
-                if result.outcome == "success":
-                    self.memory.merge(delta)
-                    successes += 1
-            self.page.memory.show_progress(len(states), len(states), "")
-            self.memory.save(self.memory_path)
-            self.controller.set_memory(self.memory)
-            self._show_memory(f"warm-up: {successes}/{len(states)} bare episodes succeeded; saved")
+            task = self.stack.task(self.choice.task_id)
+            bar = tqdm(total=n, desc=f"warm-up {task.key}", unit="episode")
+
+            def progress(done: int, total: int) -> None:
+                bar.n = done
+                bar.refresh()
+                text = f"warming up: episode {done + 1}/{total}…" if done < total else ""
+                self.view.show_progress(done, total, text)
+
+            added, successes, total = run_warmup(
+                self.stack,
+                task,
+                n,
+                exclude=(self.choice.init_state,),
+                base_seed=self.choice.seed,
+                on_episode=progress,
+            )
+            bar.close()
+            self.memory.merge(added)
+            note = f"warm-up: {successes}/{total} bare episodes succeeded"
+            if successes:
+                self.memory.save(self.memory_path)
+                note += "; saved"
+            self.stack.controller.set_memory(self.memory)
+            self._show_memory(note)
             self.start_episode()  # the env was used by the warm-up: begin the chosen episode again
             return successes
 
@@ -244,19 +222,18 @@ class Session:
     def clear_memory(self) -> None:
         with self._lock:
             self.memory = ExperienceMemory()
-            self.controller.set_memory(self.memory)
+            self.stack.controller.set_memory(self.memory)
             self._show_memory("cleared (the file is kept until the next warm-up)")
 
     @on_worker
     def reload_memory(self) -> None:
         with self._lock:
             self.memory, note = load_memory(self.memory_path)
-            self.controller.set_memory(self.memory)
+            self.stack.controller.set_memory(self.memory)
             self._show_memory(note)
 
     def needs_warm_up(self) -> bool:
-        key = task_key(find_task(self.env, self.choice.task_id))
-        return self.memory.num_images(key) == 0
+        return self.memory.num_images(self.stack.task(self.choice.task_id).key) == 0
 
     # -- GUI side: enqueue for the worker -------------------------------------------------------
 
@@ -316,14 +293,14 @@ class Session:
         if self._closed.is_set():
             return
         self.playing = False
-        self._call(self._close_env)
+        self._call(self._close_stack)
         self._closed.set()
         self._worker.join(timeout=10)
 
-    def _close_env(self) -> None:
-        if self.env is not None:
-            self.env.close()
-            self.env = None
+    def _close_stack(self) -> None:
+        if self.stack is not None:
+            self.stack.close()
+            self.stack = None
 
     def _submit(self, job: Callable[[], None]) -> None:
         self._jobs.put(job)
@@ -364,7 +341,7 @@ class Session:
             job()
         except Exception as exc:  # noqa: BLE001 - show it on the page; the app keeps running
             self.playing = False
-            self.page.outcome.content = f"**error:** {type(exc).__name__}: {exc}"
+            self.view.show_error(f"{type(exc).__name__}: {exc}")
 
     # -- internals ------------------------------------------------------------------------------
 
@@ -374,15 +351,14 @@ class Session:
         if self.options.learn_online and result.outcome == "success":
             self.memory.merge(self.episode.memory_delta())
             self.memory.save(self.memory_path)
-            self.controller.set_memory(self.memory)
+            self.stack.controller.set_memory(self.memory)
             self._show_memory("learned from this success; saved")
-        self.page.recording.show(self._recording_path(), self.record_mode)
+        self.view.show_recording(self._recording_path(), self.record_mode)
 
     def _recording_path(self) -> str | None:
-        path = getattr(self.recorder, "path", None)
+        path = getattr(self.stack.recorder, "path", None)
         return None if path is None or not Path(path).exists() else str(path)
 
     def _show_memory(self, note: str) -> None:
-        key = task_key(find_task(self.env, self.choice.task_id))
-        text = memory_summary(self.memory, key, self.memory_path)
-        self.page.memory.show(text + (f"  \n_{note}_" if note else ""))
+        key = self.stack.task(self.choice.task_id).key
+        self.view.show_memory(self.memory, key, self.memory_path, note)

@@ -6,13 +6,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import viser
 
 from app.history import History
 from app.layout import Page
 from app.scene import SceneView
-from sct_core.envs.base import Env
+from sct_core.envs.base import TaskSpec
+from sct_core.memory import ExperienceMemory
 from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
 
 # While playing, the page gets the latest step at most this often (single steps, pauses and
@@ -60,6 +62,15 @@ def outcome_line(result: EpisodeResult) -> str:
     )
 
 
+def memory_summary(memory: ExperienceMemory, key: str, path: Path) -> str:
+    steps, images = memory.num_steps(key), memory.num_images(key)
+    note = "" if images else " — empty: press **Warm up**"
+    return (
+        f"**Memory** for `{key}`: {steps} success steps, {images} success images{note}  \n"
+        f"{len(memory.tasks())} task(s) in `{path}`"
+    )
+
+
 class AppView:
     """Created once per server; the session calls it (through the runner) under its lock."""
 
@@ -96,13 +107,14 @@ class AppView:
 
     # -- EpisodeObserver ------------------------------------------------------------------------
 
-    def on_episode_start(self, meta: EpisodeMeta, env: Env) -> None:
+    def on_episode_start(self, meta: EpisodeMeta) -> None:
         self.meta = meta
+        scene, frame = meta.scene, meta.initial
         self.max_steps = int(meta.task.max_steps)
         self.history = History()
         self._scene_due = self._gui_due = None
         self._plots_due = False
-        if not self.scene.ensure_model(env.model, env.data, robosuite=meta.env == "libero"):
+        if not self.scene.ensure_model(scene, frame.body_xpos, frame.body_xquat):
             self.scene.clear_overlays()
         self.headline = f"{meta.suite} task {meta.task.task_id} · init {meta.init_state} · seed {meta.seed}"
         self.page.title.content = (
@@ -112,8 +124,8 @@ class AppView:
         self.page.outcome.content = ""
         self.page.gauges.clear("press Play or Step")
         self.page.plots.update(self.history)
-        self.page.images.update({name: env.render(name) for name in env.camera_names[:1]}, None)
-        self.scene.update_bodies(env.data.xpos, env.data.xquat)
+        self.page.images.update({name: frame.images[name] for name in scene.camera_names[:1]}, None)
+        self.scene.update_bodies(frame.body_xpos, frame.body_xquat)
 
     def on_step(self, record: StepRecord) -> None:
         self.history.add(record)
@@ -149,6 +161,27 @@ class AppView:
     def on_episode_end(self, result: EpisodeResult) -> None:
         self.flush(plots=True)
         self.page.outcome.content = outcome_line(result)
+
+    # -- what the session reports ---------------------------------------------------------------
+
+    def show_choice(self, tasks: list[TaskSpec], choice, num_init_states: int) -> None:
+        c = choice
+        self.page.episode.show_choice(
+            tasks, c.task_id, c.init_state, num_init_states, c.seed, c.protocol, c.suite
+        )
+
+    def show_recording(self, path: str | None, mode: str) -> None:
+        self.page.recording.show(path, mode)
+
+    def show_memory(self, memory: ExperienceMemory, key: str, path: Path, note: str = "") -> None:
+        text = memory_summary(memory, key, path)
+        self.page.memory.show(text + (f"  \n_{note}_" if note else ""))
+
+    def show_progress(self, done: int, total: int, text: str) -> None:
+        self.page.memory.show_progress(done, total, text)
+
+    def show_error(self, message: str) -> None:
+        self.page.outcome.content = f"**error:** {message}"
 
     # -- extras ---------------------------------------------------------------------------------
 

@@ -94,7 +94,7 @@ def rollout_window(env, policy, task, init_state: int, seed: int, window: int) -
 
 def collect(args: CalibrationArgs) -> list[WindowSample]:
     """Roll out expert and degraded windows on the embedded benchmark (progress shown)."""
-    from sct_core.envs.base import make_env
+    from sct_core.envs.factory import make_env
     from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
 
     evaluator = TrajectoryEvaluator()

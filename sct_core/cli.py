@@ -9,6 +9,8 @@ from __future__ import annotations
 import importlib
 import sys
 
+from sct_core.process_env import configure_process
+
 # name -> ("module:function", one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "app": ("app.main:main", "open the interactive viser debugger (default: embedded benchmark)"),
@@ -46,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"vla-sct: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    configure_process()  # before the subcommand imports mujoco, numpy's BLAS or rerun
     result = resolve(name)(rest, prog=f"vla-sct {name}")
     return int(result or 0)
 

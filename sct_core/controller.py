@@ -28,16 +28,9 @@ from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_actio
 from sct_core.memory import ExperienceMemory
 from sct_core.perturbation import GraspPerturber
 from sct_core.policies.base import FeatureExtractor
-from sct_core.records import LWMEDiagnostics, TerminationDiagnostics
+from sct_core.records import TOP_K, LWMEDiagnostics, TerminationDiagnostics
 from sct_core.termination import Preprocess, TerminationDetector
 from sct_core.trajectory import TrajectoryEvaluator, TrajectoryScores
-
-TOP_K = 3  # nearest success images reported per step (the app shows three)
-
-
-def task_key(task: TaskSpec) -> str:
-    """Memory key of a task: memories never mix tasks (or suites)."""
-    return f"{task.suite}/{task.task_id}"
 
 
 @dataclass(frozen=True)
@@ -63,6 +56,10 @@ def _flatten(d: dict, prefix: str = "") -> dict:
         else:
             out[f"{prefix}{k}"] = v
     return out
+
+
+def _same_images(a: np.ndarray, b: np.ndarray) -> bool:
+    return a is b or (a.shape == b.shape and np.array_equal(a, b))
 
 
 def config_changes(old: SCTConfig, new: SCTConfig) -> list[str]:
@@ -102,22 +99,25 @@ class SCTController:
         self._pending = new_cfg
 
     def _apply(self, cfg: SCTConfig) -> None:
+        old = getattr(self, "_cfg", None)
         self._cfg = cfg
         self._evaluator = TrajectoryEvaluator(cfg.trajectory)
-        self._detector = TerminationDetector(
-            cfg.tau, Preprocess(cfg.termination_size, cfg.termination_grayscale)
-        )
-        # (task key, memory's image token) the detector was built from; rebuilt when either changes
-        self._detector_source: tuple[str, object] | None = None
+        preprocess = (cfg.termination_size, cfg.termination_grayscale)
+        if old is None or (old.termination_size, old.termination_grayscale) != preprocess:
+            self._detector = TerminationDetector(cfg.tau, Preprocess(*preprocess))
+            # (task key, memory's image token, the images) the detector was built from
+            self._detector_source: tuple[str, object, np.ndarray] | None = None
+        self._detector.threshold = cfg.tau
         self._perturber = None if self._spec is None else self._make_perturber()
 
     def _make_perturber(self) -> GraspPerturber:
         return GraspPerturber(self._cfg.perturbation, self._spec.low, self._spec.high)
 
     def set_memory(self, memory: ExperienceMemory) -> None:
-        """Swap the experience memory (e.g. after the app reloads it); used from the next step."""
+        """Swap the experience memory (e.g. after the app reloads it, or an evaluation round's
+        snapshot); used from the next step. The termination detector is kept if the task's
+        success images are equal."""
         self.memory = memory
-        self._detector_source = None
 
     # -- episode -------------------------------------------------------------------------------
     def reset(self, task: TaskSpec, obs: Observation, action_spec: ActionSpec | None = None) -> None:
@@ -131,7 +131,7 @@ class SCTController:
             self._pending = None
         self._perturber = self._make_perturber()
         self._task = task
-        self._key = task_key(task)
+        self._key = task.key
         self._positions = [np.asarray(obs.eef_pos, dtype=np.float64).copy()]
         self._quats = [np.asarray(obs.eef_quat, dtype=np.float64).copy()]
         self._t = 0
@@ -239,16 +239,19 @@ class SCTController:
         return final, lwme, True
 
     def _success_detector(self) -> TerminationDetector:
-        """The detector over the task's success images, kept across episodes while they do not
-        change (preprocessing hundreds of 224² images cost ~0.6 ms a step, amortised)."""
+        """The detector over the task's success images, kept across episodes (and memories) while
+        they do not change: preprocessing hundreds of 224² images cost ~0.6 ms a step, amortised.
+        Same array object: kept at once; another memory (an eval round's snapshot): kept if equal."""
         token = self.memory.success_images_token(self._key)
         src = self._detector_source
-        if src is None or src[0] != self._key or src[1] is not token:
+        if src is not None and src[0] == self._key and src[1] is token:
+            return self._detector
+        images = self.memory.success_images(self._key)
+        if src is None or src[0] != self._key or not _same_images(src[2], images):
             self._detector.clear()
-            images = self.memory.success_images(self._key)
             if len(images):
                 self._detector.extend(images, self._key)
-            self._detector_source = (self._key, token)
+        self._detector_source = (self._key, token, images)
         return self._detector
 
     def _terminate(self, obs: Observation, events: list[str]) -> tuple[TerminationDiagnostics | None, bool]:
@@ -276,7 +279,3 @@ class SCTController:
         if stop:
             events.append(f"stop issued (S_max {diag.best_score:.4f} > tau {cfg.tau:.4f})")
         return diag, stop
-
-    @property
-    def step_count(self) -> int:
-        return self._t

@@ -1,7 +1,8 @@
-"""Immutable per-step and per-episode records.
+"""Immutable per-step and per-episode records, and the small facts every consumer shares.
 
-The controller emits one `StepRecord` per control step; the app, the Rerun recorder and the
-evaluator consume these records and nothing else.
+The runner emits one `EpisodeMeta` (with the env's `SceneInfo` and the reset frame), one
+`StepRecord` per control step and one `EpisodeResult`; the app, the Rerun recorder and the
+evaluator consume these records and nothing else (never the env).
 """
 
 from __future__ import annotations
@@ -14,7 +15,25 @@ import numpy as np
 from sct_core.trajectory import TrajectoryScores
 
 if TYPE_CHECKING:
-    from sct_core.envs.base import Env, TaskSpec
+    from sct_core.envs.base import FrameState, SceneInfo, TaskSpec
+
+PROTOCOLS = ("first-success", "self-stop")
+RECORD_MODES = ("all", "failures", "none")  # Rerun recording of episodes
+TOP_K = 3  # nearest success images reported per step (the app shows three)
+
+
+def task_key(suite: str, task_id: int) -> str:
+    """Memory key of a task: memories never mix tasks (or suites)."""
+    return f"{suite}/{task_id}"
+
+
+def episode_id(
+    env: str, suite: str, task_id: int, init_state: int, label: str, protocol: str, seed: int
+) -> str:
+    """`embedded-spatial-t1-i0-all-self-stop-s123`: readable, and unique within a run (`label` is
+    the modules or the table row, made file-name safe)."""
+    label = "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+    return f"{env}-{suite}-t{task_id}-i{init_state}-{label}-{protocol}-s{seed}"
 
 
 @dataclass(frozen=True)
@@ -32,7 +51,7 @@ class TerminationDiagnostics:
     best_score: float  # S_max; nan when there is no memory for the task
     best_index: int  # -1 when no match
     threshold: float  # tau
-    top: tuple[tuple[int, float], ...] = ()  # (memory index, score), best first (up to 3)
+    top: tuple[tuple[int, float], ...] = ()  # (memory index, score), best first (up to TOP_K)
     top_images: tuple[np.ndarray, ...] = ()  # the remembered success images behind `top` (not copied)
 
 
@@ -94,12 +113,14 @@ class EpisodeMeta:
     protocol: str
     modules: str
     config: dict = field(default_factory=dict)  # the SCT config as plain JSON-able values
+    scene: SceneInfo | None = None  # what to draw / record (None only in hand-made metas)
+    initial: FrameState | None = None  # the scene after the reset, before step 0
 
 
 class EpisodeObserver(Protocol):
     """Consumers of an episode (Rerun recorder, app, evaluator) get exactly these three calls."""
 
-    def on_episode_start(self, meta: EpisodeMeta, env: Env) -> None: ...
+    def on_episode_start(self, meta: EpisodeMeta) -> None: ...
 
     def on_step(self, record: StepRecord) -> None: ...
 

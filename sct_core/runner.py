@@ -27,14 +27,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sct_core.config import config_to_dict, modules_name
-from sct_core.controller import ControllerDecision, SCTController, task_key
-from sct_core.envs.base import Env, Observation, TaskSpec
+from sct_core.config import SCTConfig, config_to_dict, modules_name
+from sct_core.controller import ControllerDecision, SCTController
+from sct_core.envs.base import Env, FrameState, Observation, TaskSpec
 from sct_core.memory import ExperienceMemory
 from sct_core.policies.base import Policy
-from sct_core.records import EpisodeMeta, EpisodeObserver, EpisodeResult, StepRecord
-
-PROTOCOLS = ("first-success", "self-stop")
+from sct_core.records import PROTOCOLS, EpisodeMeta, EpisodeObserver, EpisodeResult, StepRecord, episode_id
 
 
 def episode_seed(suite: str, task_id: int, init_state: int, base_seed: int = 0) -> int:
@@ -67,7 +65,6 @@ class Episode:
         protocol: str = "first-success",
         observers: Sequence[EpisodeObserver] = (),
         meta_extra: dict | None = None,
-        env_name: str = "embedded",
         episode_id: str | None = None,
         max_steps: int | None = None,
     ) -> None:
@@ -84,12 +81,10 @@ class Episode:
         self.init_state, self.seed, self.protocol = init_state, int(seed), protocol
         self.observers = tuple(observers)
         self.meta_extra = dict(meta_extra or {})
-        self.env_name = env_name
+        self.env_name = env.name
         self.max_steps = self.task.max_steps if max_steps is None else min(max_steps, self.task.max_steps)
         modules = modules_name(controller.config)
-        self.episode_id = episode_id or (
-            f"{env_name}-{env.suite}-t{task_id}-i{init_state}-{modules}-{protocol}-s{self.seed}"
-        )
+        self.episode_id = episode_id or _default_id(env, task_id, init_state, modules, protocol, self.seed)
         self.obs: Observation | None = None
         self.records: list[StepRecord] = []
         self._result: EpisodeResult | None = None
@@ -137,9 +132,16 @@ class Episode:
                 protocol=self.protocol,
                 modules=modules_name(self.controller.config),
                 config={**config_to_dict(self.controller.config), **self.meta_extra},
+                scene=self.env.scene_info(),
+                initial=FrameState(
+                    images=self.obs.images,
+                    body_xpos=self.env.data.xpos.copy(),
+                    body_xquat=self.env.data.xquat.copy(),
+                    eef_pos=np.array(self.obs.eef_pos, dtype=np.float64),
+                ),
             )
             for obs_ in self.observers:
-                obs_.on_episode_start(meta, self.env)
+                obs_.on_episode_start(meta)
         except Exception as exc:  # noqa: BLE001 - any failure ends the episode as "error"
             self._finish("error", _describe(exc, "reset"))
             return None
@@ -193,7 +195,7 @@ class Episode:
         end = self._first_goal + 1
         if self.controller.config.memory_scope == "grasp" and self._grasp_end is not None:
             end = min(end, self._grasp_end)
-        key = task_key(self.task)
+        key = self.task.key
         if end > 0:
             delta.extend(key, np.stack(self._feats[:end]), np.stack(self._acts[:end]))
         delta.add_images(key, self._success_image)
@@ -259,15 +261,15 @@ class Episode:
 
     def _finish(self, outcome: str, error: str = "") -> None:
         goal_at_stop = bool(self.records and self.records[-1].goal_holds)
-        self._result = EpisodeResult(
-            episode_id=self.episode_id,
-            env=self.env_name,
-            suite=self.env.suite,
-            task_id=self.task.task_id,
-            init_state=self.init_state,
-            seed=self.seed,
-            protocol=self.protocol,
-            modules=modules_name(self.controller.config),
+        self._result = episode_result(
+            self.episode_id,
+            self.env_name,
+            self.env.suite,
+            self.task.task_id,
+            self.init_state,
+            self.seed,
+            self.protocol,
+            self.controller.config,
             outcome=outcome,
             steps=self._steps,
             self_stopped=self._stopped,
@@ -276,7 +278,6 @@ class Episode:
             perturbed_steps=self._perturbed,
             wall_time_s=time.perf_counter() - self._t0,
             error=error,
-            config=config_to_dict(self.controller.config),
         )
         for obs_ in self.observers:
             try:
@@ -284,6 +285,50 @@ class Episode:
             except Exception as exc:  # noqa: BLE001 - a failing observer must not hide the outcome
                 if not self._result.error:
                     self._result = _with_error(self._result, _describe(exc, "observer"))
+
+
+def _default_id(env: Env, task_id: int, init_state: int, modules: str, protocol: str, seed: int) -> str:
+    return episode_id(env.name, env.suite, task_id, init_state, modules, protocol, seed)
+
+
+def episode_result(
+    episode_id: str,
+    env: str,
+    suite: str,
+    task_id: int,
+    init_state: int,
+    seed: int,
+    protocol: str,
+    config: SCTConfig,
+    *,
+    outcome: str,
+    error: str = "",
+    **counts,
+) -> EpisodeResult:
+    """The one constructor of `EpisodeResult`s: a finished episode's, or (counts left at zero) an
+    episode that could not be set up."""
+    defaults = dict(
+        steps=0,
+        self_stopped=False,
+        early_stop=False,
+        gate_activated=False,
+        perturbed_steps=0,
+        wall_time_s=0.0,
+    )
+    return EpisodeResult(
+        episode_id=episode_id,
+        env=env,
+        suite=suite,
+        task_id=task_id,
+        init_state=init_state,
+        seed=seed,
+        protocol=protocol,
+        modules=modules_name(config),
+        outcome=outcome,
+        error=error,
+        config=config_to_dict(config),
+        **{**defaults, **counts},
+    )
 
 
 def _with_error(result: EpisodeResult, message: str) -> EpisodeResult:

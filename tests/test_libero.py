@@ -9,7 +9,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from sct_core.envs.base import Env, Observation, Subgoal, TaskSpec, make_env
+from sct_core.envs.base import Env, Observation, Subgoal, TaskSpec
+from sct_core.envs.factory import make_env
 from sct_core.envs.libero_render import openvla_resize
 from sct_core.envs.libero_tasks import canonical_suite, import_libero, parse_goal
 from sct_core.policies.scripted import ScriptedPolicyConfig

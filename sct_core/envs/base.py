@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     import mujoco
 
 ACTION_DIM = 7
+ACTION_NAMES = ("dx", "dy", "dz", "drx", "dry", "drz", "gripper")
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,13 @@ class TaskSpec:
     max_steps: int
     num_init_states: int
     subgoals: tuple[Subgoal, ...] = ()
+
+    @property
+    def key(self) -> str:
+        """The task's memory key (`sct_core.records.task_key`)."""
+        from sct_core.records import task_key
+
+        return task_key(self.suite, self.task_id)
 
 
 @dataclass(frozen=True)
@@ -64,10 +72,34 @@ class Observation:
     privileged: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class SceneInfo:
+    """What an observer needs to draw or record an env's scene, described by the env once (views
+    and recorders never touch the env itself)."""
+
+    model: mujoco.MjModel  # the scene's MjModel (read-only for observers)
+    camera_names: tuple[str, ...]  # cameras whose images the observations carry
+    control_dt: float  # seconds per control step
+    hidden_geom_groups: tuple[int, ...] = ()  # e.g. robosuite's collision geoms (group 0)
+    hide_sites: bool = False  # robosuite's site markers are not for display
+
+
+@dataclass(frozen=True)
+class FrameState:
+    """The scene right after a reset (before the first step): what a view shows first."""
+
+    images: dict[str, np.ndarray]  # camera -> upright uint8 image
+    body_xpos: np.ndarray  # (nbody, 3)
+    body_xquat: np.ndarray  # (nbody, 4) wxyz
+    eef_pos: np.ndarray  # (3,)
+
+
 @runtime_checkable
 class Env(Protocol):
-    """One benchmark suite. `reset` picks a task and one of its stored initial states."""
+    """One benchmark suite. `reset` picks a task and one of its stored initial states. `name` is
+    the registry name (`sct_core.envs.factory`), set by `make_env`."""
 
+    name: str
     suite: str
     camera_names: tuple[str, ...]
     action_spec: ActionSpec
@@ -82,6 +114,10 @@ class Env(Protocol):
 
     def render(self, camera: str) -> np.ndarray: ...
 
+    def scene_info(self) -> SceneInfo:
+        """The current scene (it may change with the task, e.g. on LIBERO)."""
+        ...
+
     @property
     def model(self) -> mujoco.MjModel: ...
 
@@ -94,27 +130,16 @@ class Env(Protocol):
     def close(self) -> None: ...
 
 
-ENV_NAMES = ("embedded", "libero")
-
-
-def make_env(name: str, suite: str, **kwargs) -> Env:
-    """Factory: `make_env("embedded", "spatial")` or `make_env("libero", "libero_spatial")`."""
-    if name == "embedded":
-        from sct_core.envs.tabletop import TabletopEnv
-
-        return TabletopEnv(suite, **kwargs)
-    if name == "libero":
-        from sct_core.envs.libero import LiberoEnv
-
-        return LiberoEnv(suite, **kwargs)
-    raise ValueError(f"unknown env {name!r}; choose one of {', '.join(ENV_NAMES)}")
-
-
-def validate_action(action: np.ndarray) -> np.ndarray:
-    """Shape and finiteness check every env applies on entry (clipping is the env's job)."""
-    a = np.asarray(action, dtype=np.float64)
+def validate_action(action, name: str = "action") -> np.ndarray:
+    """A finite float64 (7,) action, or a ValueError naming `name` and what was received: the
+    check every env, the controller and the policy adapters apply on entry (clipping is the env's
+    job)."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric ({ACTION_DIM},) array, got {action!r:.200}") from exc
     if a.shape != (ACTION_DIM,):
-        raise ValueError(f"action must have shape ({ACTION_DIM},), got {a.shape}")
+        raise ValueError(f"{name} must have shape ({ACTION_DIM},), got {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"action must be finite, got {a.tolist()}")
+        raise ValueError(f"{name} must be finite, got {a.tolist()}")
     return a

@@ -18,7 +18,7 @@ from functools import partial
 import mujoco
 import numpy as np
 
-from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
+from sct_core.envs.base import ActionSpec, Observation, SceneInfo, TaskSpec, validate_action
 from sct_core.envs.libero_render import CAMERA_ALIASES, RENDER_QUALITIES, LiberoCameras
 from sct_core.envs.libero_state import PrivilegedState
 from sct_core.envs.libero_tasks import NUM_WAIT_STEPS, WAIT_ACTION, canonical_suite, import_libero, load_tasks
@@ -99,6 +99,8 @@ class LiberoEnv:
             OpenVLA's LIBERO eval does; False renders straight at `image_size` (faster, for debugging
             policies not trained on LIBERO's pipeline).
     """
+
+    name = "libero"
 
     def __init__(
         self,
@@ -195,6 +197,16 @@ class LiberoEnv:
     @property
     def data(self) -> mujoco.MjData:
         return self._scene_or_first().data
+
+    def scene_info(self) -> SceneInfo:
+        """robosuite draws collision geoms (group 0) over the visual meshes and marks sites: hidden."""
+        return SceneInfo(
+            self.model,
+            self.camera_names,
+            self.action_spec.control_dt,
+            hidden_geom_groups=(0,),
+            hide_sites=True,
+        )
 
     @property
     def clipped_actions(self) -> int:

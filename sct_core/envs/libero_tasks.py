@@ -11,14 +11,10 @@ from collections.abc import Sequence
 from types import ModuleType
 
 from sct_core.envs.base import Subgoal, TaskSpec
+from sct_core.envs.factory import env_entry, suites_for
 
-SUITE_MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
-SUITE_ALIASES = {
-    "spatial": "libero_spatial",
-    "object": "libero_object",
-    "goal": "libero_goal",
-    "long": "libero_10",
-}
+SUITE_MAX_STEPS = dict(zip(suites_for("libero"), (220, 280, 300, 520), strict=True))
+SUITE_ALIASES = env_entry("libero").aliases
 NUM_WAIT_STEPS = 10
 WAIT_ACTION = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0)  # no motion, gripper open
 

@@ -11,52 +11,41 @@ task's list). Unless `--frozen-memory`, each row then learns online from its own
 
 from __future__ import annotations
 
-import os
 import sys
-
-# Per-step numpy work here is small mat-vecs; OpenBLAS threads only fight the episode workers for
-# cores (measured 10x slower mat-vecs on a loaded 2-core machine). Effective when this module is
-# the first to import numpy, as under `vla-sct eval`; workers inherit it.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import tyro
 from tqdm import tqdm
 
 from sct_core.atomic import atomic_write_text
-from sct_core.config import MODULES, TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
+from sct_core.config import TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
+from sct_core.envs.base import TaskSpec
+from sct_core.envs.factory import make_env
 from sct_core.evaluation.plots import sweep_plot
 from sct_core.evaluation.results import ResultsStore
-from sct_core.evaluation.rounds import EpisodeJob, RowRun, env_for, latest_per_episode, make_backend
+from sct_core.evaluation.rounds import EpisodeJob, RowRun, latest_per_episode, make_backend
 from sct_core.evaluation.tables import aggregate, detail_table, stats_to_json, table1
 from sct_core.memory import ExperienceMemory
-from sct_core.runner import PROTOCOLS, episode_seed
+from sct_core.runner import episode_seed
+from sct_core.stack import RunSpec
+from sct_core.warmup import WARMUP_PROTOCOL, bare_config, warmup_states
 
-SUITES = {
-    "embedded": ("spatial", "object", "goal", "long"),
-    "libero": ("libero_spatial", "libero_object", "libero_goal", "libero_10"),
-}
+
+def _eval_run() -> RunSpec:
+    return RunSpec(modules="ablation")
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     """Batch evaluation of a policy with and without the SCT modules."""
 
-    env: Literal["embedded", "libero"] = "embedded"
-    """Benchmark: the embedded MuJoCo tabletop or real LIBERO scenes (needs the [libero] extra)."""
-    suite: str = "spatial"
-    """Suite name, or 'all' for the env's four suites."""
+    run: Annotated[RunSpec, tyro.conf.arg(name="")] = field(default_factory=_eval_run)
     tasks: tuple[int, ...] = ()
     """Task ids to evaluate (default: every task of the suite)."""
     episodes_per_task: int = 5
     """Initial states per task (states 0..N-1 in the task's stored order, as LIBERO's protocol)."""
-    modules: Literal["none", "ab", "c", "all", "ablation"] = "ablation"
-    """Which SCT modules are on; 'ablation' runs the four rows of paper Table 2."""
-    protocol: Literal["first-success", "self-stop"] = "first-success"
-    """first-success: end at the first goal-holding step. self-stop: end at the controller's stop
-    or the step limit; success iff the goal holds at the last step."""
     workers: int = 1
     """Parallel episode workers (results do not depend on it)."""
     backend: Literal["local", "ray"] = "local"
@@ -65,14 +54,6 @@ class EvalConfig:
     """Ray cluster address (default: start Ray locally with `workers` CPUs)."""
     out: Path = Path("results/eval")
     """Output folder: episodes.jsonl (resumable), summary.json, results.md."""
-    policy: str = "scripted"
-    """Policy name for sct_core.policies.factory (scripted | openvla | remote)."""
-    policy_args: tuple[str, ...] = ()
-    """Extra policy arguments as name=value (e.g. url=http://127.0.0.1:8000)."""
-    warmup_episodes: int = 0
-    """Bare-policy episodes per task run first to fill the memory (on disjoint initial states)."""
-    memory: Path | None = None
-    """Load the experience memory from this .npz before the warm-up."""
     save_memory: Path | None = None
     """Save the memory of the last row (e.g. the full VLA-SCT row) here at the end."""
     frozen_memory: bool = False
@@ -81,71 +62,50 @@ class EvalConfig:
     """Episodes per round; the memory is merged between rounds (part of the result's definition)."""
     base_seed: int = 0
     """Base of the per-episode seeds."""
-    max_steps: int | None = None
-    """Cap on the task's step limit (for quick runs; default: the task's own limit)."""
-    record: Literal["all", "failures", "none"] = "all"
-    """Rerun recording of evaluation episodes."""
-    record_dir: Path = Path("recordings")
-    """Folder for the .rrd files."""
-    record_codec: Literal["av1", "h264", "jpeg"] = "av1"
-    """How recorded camera frames are stored (av1: smallest, decoded by the Rerun viewer itself;
-    h264: a native viewer needs ffmpeg; jpeg: an image per step, ~2x the file)."""
-    image_size: int = 224
-    """Camera image size of the env."""
-    cameras: tuple[str, ...] = ("agentview", "wrist")
-    """Cameras the embedded env renders (fewer is faster; features/termination need theirs)."""
-    sct: SCTConfig = field(default_factory=SCTConfig)
-    """SCT controller settings (module switches are set per row)."""
 
     def __post_init__(self) -> None:
-        for name in ("episodes_per_task", "workers", "round_size", "image_size"):
+        for name in ("episodes_per_task", "workers", "round_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if self.warmup_episodes < 0:
-            raise ValueError(f"--warmup-episodes must be >= 0, got {self.warmup_episodes}")
-        if self.protocol not in PROTOCOLS:
-            raise ValueError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}")
-        for arg in self.policy_args:
-            if "=" not in arg:
-                raise ValueError(f"--policy-args entries must be name=value, got {arg!r}")
+
+
+def _sweep_run() -> RunSpec:
+    return RunSpec(modules="all")
 
 
 @dataclass(frozen=True)
 class SweepConfig(EvalConfig):
     """Sensitivity of the full VLA-SCT to one config field (paper Fig. 3)."""
 
+    run: Annotated[RunSpec, tyro.conf.arg(name="")] = field(default_factory=_sweep_run)
     param: str = "quality_threshold"
     """Config field: a tunable name (quality_threshold, tau, alpha, ...) or a dotted path."""
     values: tuple[str, ...] = ("0.55", "0.65", "0.75", "0.85", "0.95")
     """Values, comma- or space-separated."""
-    modules: Literal["none", "ab", "c", "all", "ablation"] = "all"
     out: Path = Path("results/sweep")
 
 
-def suites_for(cfg: EvalConfig) -> tuple[str, ...]:
-    if cfg.suite == "all":
-        return SUITES[cfg.env]
-    return (cfg.suite,)
-
-
-def _env_kwargs(cfg: EvalConfig) -> tuple:
-    if cfg.env != "embedded":
-        return ()
-    return (("image_size", cfg.image_size), ("cameras", tuple(cfg.cameras)))
+def _tasks_of(cfg: EvalConfig) -> list[tuple[str, list[TaskSpec]]]:
+    """(suite, selected tasks) per suite; an env is built only to read the task lists."""
+    per_suite = []
+    for suite in cfg.run.suites():
+        env = make_env(cfg.run.env, suite, cameras=())
+        try:
+            all_tasks = env.tasks()
+        finally:
+            env.close()
+        tasks = [t for t in all_tasks if not cfg.tasks or t.task_id in cfg.tasks]
+        if not tasks:
+            known = ", ".join(str(t.task_id) for t in all_tasks)
+            raise ValueError(f"--tasks {list(cfg.tasks)} selects no task of suite {suite!r} (has {known})")
+        per_suite.append((suite, tasks))
+    return per_suite
 
 
 def _jobs(
-    cfg: EvalConfig, row: str, sct: SCTConfig, protocol: str, inits_of, record: str
+    cfg: EvalConfig, per_suite, row: str, modules: str, sct: SCTConfig, protocol: str, inits_of, record: str
 ) -> list[EpisodeJob]:
     """One row's episodes, interleaved (init state, suite, task) so every round spans the tasks."""
-    per_suite = []
-    for suite in suites_for(cfg):
-        env = env_for(cfg.env, suite, _env_kwargs(cfg))
-        tasks = [t for t in env.tasks() if not cfg.tasks or t.task_id in cfg.tasks]
-        if not tasks:
-            known = ", ".join(str(t.task_id) for t in env.tasks())
-            raise ValueError(f"--tasks {list(cfg.tasks)} selects no task of suite {suite!r} (has {known})")
-        per_suite.append((suite, tasks))
     specs = []
     depth = max(len(inits_of(t)) for _, tasks in per_suite for t in tasks)
     for k in range(depth):
@@ -154,29 +114,18 @@ def _jobs(
                 inits = inits_of(task)
                 if k < len(inits):
                     specs.append((suite, task.task_id, inits[k]))
-    if cfg.env == "libero":  # a LIBERO env rebuilds its scene (5-8 s, ~1 GB) on every task switch
+    if cfg.run.env == "libero":  # a LIBERO env rebuilds its scene (5-8 s, ~1 GB) on every task switch
         specs.sort(key=lambda spec: (spec[0], spec[1]))  # stable: init-state order within a task
-    common = dict(
-        env=cfg.env,
-        protocol=protocol,
-        config=config_to_dict(sct),
-        policy=cfg.policy,
-        policy_kwargs=tuple(sorted(tuple(a.split("=", 1)) for a in cfg.policy_args)),
-        env_kwargs=_env_kwargs(cfg),
-        max_steps=cfg.max_steps,
-        record=record,
-        record_dir=str(cfg.record_dir),
-        record_codec=cfg.record_codec,
-    )
+    base = cfg.run.replace(modules=modules, sct=sct, protocol=protocol, record=record)
+    run_of = {suite: base.replace(suite=suite) for suite, _ in per_suite}
     return [
         EpisodeJob(
             row=row,
             index=i,
-            suite=s,
+            spec=run_of[s],
             task_id=t,
             init_state=n,
             seed=episode_seed(s, t, n, cfg.base_seed),
-            **common,
         )
         for i, (s, t, n) in enumerate(specs)
     ]
@@ -184,9 +133,9 @@ def _jobs(
 
 def _eval_inits(cfg: EvalConfig):
     def inits(task):
-        if cfg.episodes_per_task + cfg.warmup_episodes > task.num_init_states:
+        if cfg.episodes_per_task + cfg.run.warmup_episodes > task.num_init_states:
             raise ValueError(
-                f"--episodes-per-task {cfg.episodes_per_task} + --warmup-episodes {cfg.warmup_episodes} "
+                f"--episodes-per-task {cfg.episodes_per_task} + --warmup-episodes {cfg.run.warmup_episodes} "
                 f"exceeds the {task.num_init_states} initial states of {task.suite}/{task.task_id}"
             )
         return list(range(cfg.episodes_per_task))
@@ -195,8 +144,8 @@ def _eval_inits(cfg: EvalConfig):
 
 
 def _warmup_inits(cfg: EvalConfig):
-    # Disjoint from the evaluated states 0..N-1: counted down from the last stored state.
-    return lambda task: [task.num_init_states - 1 - k for k in range(cfg.warmup_episodes)]
+    # sct_core.warmup's rule: from the last stored state down, disjoint from the evaluated 0..N-1
+    return lambda task: warmup_states(task, cfg.run.warmup_episodes, exclude=range(cfg.episodes_per_task))
 
 
 def _copy(memory: ExperienceMemory) -> ExperienceMemory:
@@ -216,25 +165,33 @@ _NOT_DEFINING = (
     "record_codec",
     "save_memory",
     "sct",
+    "run",
+    "cameras",
 )
 
 
-def _settings(cfg: EvalConfig, rows: list[tuple[str, SCTConfig, dict]]) -> dict:
-    own = {k: v for k, v in vars(cfg).items() if k not in _NOT_DEFINING}
-    own = {k: (str(v) if isinstance(v, Path) else v) for k, v in own.items()}
-    return {**own, "rows": [[name, config_to_dict(sct), extra] for name, sct, extra in rows]}
+def _settings(cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]]) -> dict:
+    own = {**vars(cfg.run), **vars(cfg)}
+    own["policy"] = vars(cfg.run.policy)
+    own = {k: (str(v) if isinstance(v, Path) else v) for k, v in own.items() if k not in _NOT_DEFINING}
+    own["policy"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in own["policy"].items()}
+    return {**own, "rows": [[name, config_to_dict(sct), extra] for name, _, sct, extra in rows]}
 
 
-def run_rows(cfg: EvalConfig, rows: list[tuple[str, SCTConfig, dict]]) -> tuple[list[dict], list[str]]:
-    """Warm-up, then every row from the warm-up memory; returns the evaluated episodes' JSONL lines
-    (latest per episode) and the error messages."""
+def run_rows(cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]]) -> tuple[list[dict], list[str]]:
+    """Warm-up, then every row (name, modules, SCT settings, extra JSONL fields) from the warm-up
+    memory; returns the evaluated episodes' JSONL lines (latest per episode) and the error
+    messages."""
+    run = cfg.run
     store = ResultsStore(cfg.out)
-    memory = ExperienceMemory.load(cfg.memory) if cfg.memory else ExperienceMemory()
-    warm = _jobs(cfg, "warmup", with_modules(cfg.sct, "none"), "first-success", _warmup_inits(cfg), "none")
-    warm = warm if cfg.warmup_episodes else []
+    memory = ExperienceMemory.load(run.memory) if run.memory else ExperienceMemory()
+    per_suite = _tasks_of(cfg)
+    bare = bare_config(run.sct)
+    warm = _jobs(cfg, per_suite, "warmup", "none", bare, WARMUP_PROTOCOL, _warmup_inits(cfg), "none")
+    warm = warm if run.warmup_episodes else []
     row_jobs = [
-        (name, _jobs(cfg, name, sct, cfg.protocol, _eval_inits(cfg), cfg.record), extra)
-        for name, sct, extra in rows
+        (name, _jobs(cfg, per_suite, name, modules, sct, run.protocol, _eval_inits(cfg), run.record), extra)
+        for name, modules, sct, extra in rows
     ]
     store.check_settings(_settings(cfg, rows))  # after the job lists: bad arguments leave no trace
     total = len(warm) + sum(len(j) for _, j, _ in row_jobs)
@@ -270,7 +227,7 @@ def run_rows(cfg: EvalConfig, rows: list[tuple[str, SCTConfig, dict]]) -> tuple[
         backend.close()
     if cfg.save_memory:
         last.save(cfg.save_memory)
-    names = {name for name, _, _ in rows}
+    names = {name for name, _, _, _ in rows}
     return [e for e in latest_per_episode(store.read_episodes()) if e["row"] in names], errors
 
 
@@ -280,16 +237,17 @@ def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, errors
     store.write_summary(
         {
             "command": command,
-            "env": cfg.env,
-            "suites": list(suites_for(cfg)),
-            "protocol": cfg.protocol,
+            "env": cfg.run.env,
+            "suites": list(cfg.run.suites()),
+            "protocol": cfg.run.protocol,
+            "policy": cfg.run.policy.name,
             "episodes_per_task": cfg.episodes_per_task,
-            "warmup_episodes_per_task": cfg.warmup_episodes,
+            "warmup_episodes_per_task": cfg.run.warmup_episodes,
             "round_size": cfg.round_size,
             "frozen_memory": cfg.frozen_memory,
             "episodes": len(episodes),
             "errors": errors,
-            "sct": config_to_dict(cfg.sct),
+            "sct": config_to_dict(cfg.run.sct),
             "rows": stats_to_json(stats),
         }
     )
@@ -307,8 +265,8 @@ def _parse(cls, argv, prog):
 
 def eval_main(argv: list[str], prog: str = "vla-sct eval") -> int:
     cfg = _parse(EvalConfig, argv, prog)
-    names = list(MODULES) if cfg.modules == "ablation" else [cfg.modules]
-    rows = [(name, with_modules(cfg.sct, name), {}) for name in names]
+    names = list(cfg.run.module_rows())
+    rows = [(name, name, with_modules(cfg.run.sct, name), {}) for name in names]
     try:
         episodes, errors = run_rows(cfg, rows)
     except ValueError as exc:  # bad suite / tasks / state counts: say so without a traceback
@@ -346,11 +304,13 @@ def sweep_main(argv: list[str], prog: str = "vla-sct sweep") -> int:
     try:
         path = resolve_param(cfg.param)
         values = parse_values(cfg.values)
-        if cfg.modules == "ablation":
+        if cfg.run.modules == "ablation":
             raise ValueError("--modules ablation is for `eval`; a sweep varies one config field")
-        base = with_modules(cfg.sct, cfg.modules)
+        modules = cfg.run.modules
+        base = with_modules(cfg.run.sct, modules)
         rows = [
-            (f"{cfg.param}={v:g}", replace_path(base, path, v), {"param": path, "value": v}) for v in values
+            (f"{cfg.param}={v:g}", modules, replace_path(base, path, v), {"param": path, "value": v})
+            for v in values
         ]
     except ValueError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
@@ -362,7 +322,7 @@ def sweep_main(argv: list[str], prog: str = "vla-sct sweep") -> int:
         return 2
     stats = aggregate(episodes, baseline=None)
     pooled = {s.row: s for s in stats if s.suite == "average"}
-    order = [name for name, _, _ in rows]
+    order = [name for name, _, _, _ in rows]
     plot = sweep_plot(cfg.param, values, [pooled[r] for r in order], cfg.out / "sweep.png")
     label = cfg.param
     tables = f"{table1(stats, label)}\n\n{detail_table(stats, label)}\n\n![sweep]({plot.name})"

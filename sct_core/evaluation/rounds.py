@@ -14,14 +14,14 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
-from pathlib import Path
 
-from sct_core.config import MODULES, config_from_dict
-from sct_core.envs.base import make_env
+from sct_core.config import SCTConfig
+from sct_core.controller import SCTController
 from sct_core.evaluation.results import ResultsStore, result_to_json
 from sct_core.memory import ExperienceMemory
-from sct_core.policies.factory import make_policy
-from sct_core.records import EpisodeResult
+from sct_core.records import EpisodeResult, episode_id, task_key
+from sct_core.runner import episode_result
+from sct_core.stack import RunSpec, Stack, build_recorder, build_stack
 
 BACKENDS = ("local", "ray")
 
@@ -32,83 +32,70 @@ class EpisodeJob:
 
     row: str  # the table row it belongs to ("none", "all", "quality_threshold=0.75", "warmup")
     index: int  # position in the row's episode order (fixes the merge order)
-    env: str
-    suite: str
+    spec: RunSpec  # one suite, the row's SCT settings and modules, protocol, recording
     task_id: int
     init_state: int
     seed: int
-    protocol: str
-    config: dict  # SCTConfig as `config_to_dict`
-    policy: str = "scripted"
-    policy_kwargs: tuple = ()  # sorted (name, value) pairs
-    env_kwargs: tuple = ()
-    max_steps: int | None = None
-    record: str = "none"  # all | failures | none
-    record_dir: str = "recordings"
-    record_codec: str = "av1"  # camera frames in the recording: av1 | h264 | jpeg
 
     @property
     def task_key(self) -> str:
-        return f"{self.suite}/{self.task_id}"
+        return task_key(self.spec.suite, self.task_id)
 
     @property
     def episode_id(self) -> str:
-        row = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.row)
-        return (
-            f"{self.env}-{self.suite}-t{self.task_id}-i{self.init_state}-{row}-{self.protocol}-s{self.seed}"
-        )
+        s = self.spec
+        return episode_id(s.env, s.suite, self.task_id, self.init_state, self.row, s.protocol, self.seed)
 
 
-# Per-process caches: a worker builds each env (renderer, ~0.3 s) and policy once and reuses it.
-_ENVS: dict = {}
-_POLICIES: dict = {}
+# Per-process caches: a worker builds each stack (env renderer ~0.3 s, policy) once, and keeps one
+# controller per task so that its termination detector survives while the success images do not
+# change (`SCTController.set_memory`).
+_STACKS: dict[RunSpec, Stack] = {}
+_CONTROLLERS: dict[tuple, SCTController] = {}
 
 
-def env_for(env: str, suite: str, env_kwargs: tuple = ()):
-    """This process's env for (env, suite, kwargs), built on first use."""
-    key = (env, suite, env_kwargs)
-    if key not in _ENVS:
-        _ENVS[key] = make_env(env, suite, **dict(env_kwargs))
-    return _ENVS[key]
+def stack_key(spec: RunSpec) -> RunSpec:
+    """The part of a spec that env and policy depend on (SCT settings, protocol and recording
+    change per job, not the stack)."""
+    return spec.replace(
+        sct=SCTConfig(), modules="none", protocol="first-success", record="none", max_steps=None
+    )
 
 
-def _policy(job: EpisodeJob, env):
-    key = (job.policy, job.policy_kwargs, job.env, job.suite)
-    if key not in _POLICIES:
-        _POLICIES[key] = make_policy(job.policy, env.action_spec, env=job.env, **dict(job.policy_kwargs))
-    return _POLICIES[key]
+def stack_for(spec: RunSpec) -> Stack:
+    """This process's stack for `spec`, built on first use."""
+    key = stack_key(spec)
+    if key not in _STACKS:
+        _STACKS[key] = build_stack(key)
+    return _STACKS[key]
 
 
-def _recorder(job: EpisodeJob):
-    from sct_core.recording import EpisodeRecorder
-
-    return EpisodeRecorder(directory=Path(job.record_dir), mode=job.record, image_codec=job.record_codec)
+def _controller(job: EpisodeJob, stack: Stack, memory: ExperienceMemory) -> SCTController:
+    cfg = job.spec.controller_config()
+    features = (cfg.feature_camera, cfg.feature_size, cfg.feature_grayscale)  # fixed per controller
+    key = (stack_key(job.spec), job.task_key, features)
+    controller = _CONTROLLERS.get(key)
+    if controller is None:
+        controller = _CONTROLLERS[key] = stack.new_controller(cfg, memory)
+    controller.update_config(cfg)
+    controller.set_memory(memory)
+    return controller
 
 
 def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, ExperienceMemory]:
     """Run one episode in this process. Never raises: set-up failures become outcome "error"."""
-    from sct_core.controller import SCTController
-    from sct_core.features import features_for
-    from sct_core.runner import Episode
-
     try:
-        cfg = config_from_dict(job.config)
-        env = env_for(job.env, job.suite, job.env_kwargs)
-        policy = _policy(job, env)
-        controller = SCTController(cfg, memory, features_for(policy, cfg), env.action_spec)
-        observers = [_recorder(job)] if job.record != "none" else []
-        episode = Episode(
-            env,
-            policy,
-            controller,
+        stack = stack_for(job.spec)
+        recorder = build_recorder(job.spec)
+        episode = stack.episode(
             job.task_id,
             job.init_state,
             job.seed,
-            job.protocol,
-            observers=observers,
-            env_name=job.env,
+            controller=_controller(job, stack, memory),
+            observers=[recorder] if recorder is not None else [],
+            protocol=job.spec.protocol,
             episode_id=job.episode_id,
-            max_steps=job.max_steps,
+            max_steps=job.spec.max_steps,
             meta_extra={"row": job.row},
         )
     except Exception as exc:  # noqa: BLE001 - a broken set-up is one failed episode, not a dead run
@@ -117,25 +104,19 @@ def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, E
 
 
 def _setup_error(job: EpisodeJob, message: str) -> EpisodeResult:
-    modules = {switches: name for name, switches in MODULES.items()}
-    return EpisodeResult(
-        episode_id=job.episode_id,
-        env=job.env,
-        suite=job.suite,
-        task_id=job.task_id,
-        init_state=job.init_state,
-        seed=job.seed,
-        protocol=job.protocol,
-        modules=modules.get((job.config.get("module_ab"), job.config.get("module_c")), "?"),
+    s = job.spec
+    config = s.controller_config()
+    return episode_result(
+        job.episode_id,
+        s.env,
+        s.suite,
+        job.task_id,
+        job.init_state,
+        job.seed,
+        s.protocol,
+        config,
         outcome="error",
-        steps=0,
-        self_stopped=False,
-        early_stop=False,
-        gate_activated=False,
-        perturbed_steps=0,
-        wall_time_s=0.0,
         error=message,
-        config=job.config,
     )
 
 

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from PIL import Image
 
-from sct_core.envs.base import ACTION_DIM
+from sct_core.envs.base import validate_action
 from sct_core.envs.libero_render import openvla_resize  # OpenVLA's resize_image, shared with LiberoEnv
 
 IMAGE_SIZE = 224  # OpenVLA's input resolution
@@ -73,17 +73,7 @@ def preprocess_image(
     return center_crop(image) if crop else image
 
 
-def check_action(action, name: str = "action") -> np.ndarray:
-    """A finite float64 (7,) action, or a ValueError naming `name` and what was received."""
-    try:
-        a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric ({ACTION_DIM},) array, got {action!r:.200}") from exc
-    if a.shape != (ACTION_DIM,):
-        raise ValueError(f"{name} must have shape ({ACTION_DIM},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a.tolist()}")
-    return a
+check_action = validate_action  # one 7-vector check for envs, controller and policy adapters
 
 
 def gripper_to_env(raw_action: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ import uuid
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import rerun as rr
 import rerun.blueprint as rrb
@@ -32,12 +32,8 @@ from sct_core.recording.columns import TEXT, ColumnBuffer
 from sct_core.recording.scene import SceneLogger
 from sct_core.recording.step_log import ImageSettings, StepLogger
 from sct_core.recording.video import VIDEO_CODECS
-from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
+from sct_core.records import RECORD_MODES, EpisodeMeta, EpisodeResult, StepRecord
 
-if TYPE_CHECKING:
-    from sct_core.envs.base import Env
-
-RECORD_MODES = ("all", "failures", "none")
 IMAGE_CODECS = (*VIDEO_CODECS, "jpeg")
 
 
@@ -153,7 +149,11 @@ def _json(obj: object) -> str:
 
 
 def meta_dict(meta: EpisodeMeta, camera_names: tuple[str, ...]) -> dict:
-    d = dataclasses.asdict(meta)
+    """The meta as JSON-able values (the scene and the reset frame are logged as data instead)."""
+    d = {
+        f.name: getattr(meta, f.name) for f in dataclasses.fields(meta) if f.name not in ("scene", "initial")
+    }
+    d["task"] = dataclasses.asdict(meta.task)
     d["cameras"] = list(camera_names)
     return d
 
@@ -208,16 +208,19 @@ class EpisodeRecorder:
         self._since_flush = 0
         self._last_time = (0, 0.0)  # step and sim time of the last record
 
-    def on_episode_start(self, meta: EpisodeMeta, env: Env) -> None:
+    def on_episode_start(self, meta: EpisodeMeta) -> None:
         if self._rec is not None:
             self._close()  # the previous episode never ended: keep what it wrote
         self.path = None
         if self.config.mode == "none":
             return
-        cameras = self.config.cameras or default_cameras(tuple(env.camera_names))
-        unknown = sorted(set(cameras) - set(env.camera_names))
+        info = meta.scene
+        if info is None:
+            raise ValueError("EpisodeRecorder needs meta.scene (the env's SceneInfo)")
+        cameras = self.config.cameras or default_cameras(tuple(info.camera_names))
+        unknown = sorted(set(cameras) - set(info.camera_names))
         if unknown:
-            raise ValueError(f"cameras {unknown} are not cameras of this env (has {list(env.camera_names)})")
+            raise ValueError(f"cameras {unknown} are not cameras of this env (has {list(info.camera_names)})")
         directory = self.config.directory
         directory.mkdir(parents=True, exist_ok=True)
         self.path = directory / recording_filename(meta)
@@ -226,7 +229,7 @@ class EpisodeRecorder:
             E.APP_ID, recording_id=meta.episode_id, batcher_config=rr.ChunkBatcherConfig.NEVER()
         )
         rec.set_log_time_enabled(False)  # the step and sim_time timelines say when
-        scene = self._scene_for(env.model) if self.config.scene else None
+        scene = self._scene_for(info.model) if self.config.scene else None
         view_point = scene.view_point(cameras[0]) if scene is not None else None
         self._blueprint = default_blueprint(cameras, view_point)
         rec.save(self.path, default_blueprint=self._blueprint)
@@ -246,7 +249,7 @@ class EpisodeRecorder:
             c.max_image_side,
             c.crf,
             c.keyframe_interval,
-            fps=1.0 / env.action_spec.control_dt,
+            fps=1.0 / info.control_dt,
         )
         self._steps = StepLogger(self._buffer, images, cameras)
         self._steps.log_static(rec)

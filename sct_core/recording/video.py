@@ -12,16 +12,12 @@ native x86-64 and web); H.264 (x264) needs `ffmpeg` on the PATH of a native view
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from fractions import Fraction
 
 import cv2
 import numpy as np
 import rerun as rr
-
-# SVT-AV1 prints an info banner per encoder on stderr; errors still show.
-os.environ.setdefault("SVT_LOG", "1")
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import weakref
 import mujoco
 import numpy as np
 
-from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
+from sct_core.envs.base import ActionSpec, Observation, SceneInfo, TaskSpec, validate_action
 from sct_core.envs.rendering import close_renderer
 from sct_core.envs.tabletop import predicates as P
 from sct_core.envs.tabletop.robot import FINGER_OPEN, HOME_QPOS, ArmController
@@ -49,6 +49,8 @@ class TabletopEnv:
     privileged-state policies); `render(camera)` draws any camera on demand. `seed_offset` selects
     another family of 50 init states per task.
     """
+
+    name = "embedded"
 
     def __init__(
         self,
@@ -118,6 +120,9 @@ class TabletopEnv:
     @property
     def data(self) -> mujoco.MjData:
         return self._data
+
+    def scene_info(self) -> SceneInfo:
+        return SceneInfo(self._model, tuple(self.camera_names), CONTROL_DT)
 
     @property
     def clipped_actions(self) -> int:

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from sct_core.envs.factory import suites_for
 from sct_core.envs.tabletop.suites.base import Placement, SuiteDef, TaskDef
 
-SUITE_NAMES = ("spatial", "object", "goal", "long")
+SUITE_NAMES = suites_for("embedded")  # the registry holds the one list
 
 
 def get_suite(name: str) -> SuiteDef:

@@ -11,12 +11,14 @@ checked for its message and for keeping what was already written.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import re
 import socket
 import struct
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -28,6 +30,7 @@ import pytest
 from sct_core.config import SCTConfig, with_modules
 from sct_core.controller import SCTController
 from sct_core.envs.tabletop import TabletopEnv
+from sct_core.evaluation.lock import LOCK_NAME, FolderLockedError, OutputLock
 from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory, MemoryFileError
 from sct_core.policies.factory import make_policy
@@ -326,3 +329,81 @@ def test_unreadable_memory_files_say_what_was_found(tmp_path):
             assert fragment in message, (name, message)
         assert path.read_bytes() == content  # a failed load never rewrites the file
     assert ExperienceMemory.load(good).num_steps("spatial/0") == 5
+
+
+# --- item 5: one run per output folder ---------------------------------------------------------------
+HOLDER = """
+import sys
+from sct_core.evaluation.lock import FolderLockedError, OutputLock
+try:
+    with OutputLock(sys.argv[1], command="eval"):
+        print("locked", flush=True)
+        sys.stdin.readline()  # hold the lock until told (or killed)
+except FolderLockedError as exc:
+    print(exc, file=sys.stderr)
+    sys.exit(3)
+"""
+
+
+def _holder(folder: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(folder)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=REPO,
+    )
+
+
+@pytest.mark.timeout(60)
+def test_second_run_on_an_output_folder_is_refused_naming_the_holder(tmp_path):
+    (tmp_path / "results.jsonl").write_text('{"episode": 1}\n')
+    child = _holder(tmp_path)
+    try:
+        assert child.stdout.readline().strip() == "locked"
+        with pytest.raises(FolderLockedError, match=f"in use by another run: pid {child.pid} \\(eval") as err:
+            OutputLock(tmp_path).acquire()
+        assert err.value.pid == child.pid
+        child.communicate("\n", timeout=30)  # the holder finishes: its lock goes with it
+        assert child.returncode == 0 and not (tmp_path / LOCK_NAME).exists()
+        with OutputLock(tmp_path, command="eval") as lock:
+            second = _holder(tmp_path)  # now this process holds it and a second process is refused
+            _, err_text = second.communicate(timeout=30)
+            assert second.returncode == 3 and f"pid {os.getpid()}" in err_text and lock.held
+        assert not (tmp_path / LOCK_NAME).exists()
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert (tmp_path / "results.jsonl").read_text() == '{"episode": 1}\n'  # nothing else touched
+
+
+@pytest.mark.timeout(60)
+def test_a_dead_holders_lock_is_taken_over(tmp_path):
+    child = _holder(tmp_path)
+    assert child.stdout.readline().strip() == "locked"
+    child.kill()  # kill -9: no chance to release
+    child.wait(timeout=30)
+    stale = json.loads((tmp_path / LOCK_NAME).read_text())
+    assert stale["pid"] == child.pid
+    with OutputLock(tmp_path) as lock:
+        mine = json.loads(lock.path.read_text())
+        assert mine["pid"] == os.getpid() and mine["token"] != stale["token"]
+    assert not lock.path.exists()
+
+
+def test_a_live_pid_that_is_not_the_holder_does_not_keep_the_lock(tmp_path):
+    """A lock naming a live pid with another start time (the pid was reused) is stale."""
+    path = tmp_path / LOCK_NAME
+    path.write_text(
+        json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "start": "1", "token": "t"})
+    )
+    with OutputLock(tmp_path):
+        assert json.loads(path.read_text())["token"] != "t"
+    path.write_text(json.dumps({"pid": os.getpid(), "host": "elsewhere", "token": "t"}))
+    with pytest.raises(FolderLockedError, match=f"on host elsewhere .*delete {path}"):
+        OutputLock(tmp_path).acquire()
+    path.write_text("garbage")
+    with pytest.raises(FolderLockedError, match="unreadable; delete it if no run is writing there"):
+        OutputLock(tmp_path).acquire()
+    assert path.read_text() == "garbage"  # a lock it cannot judge is left alone

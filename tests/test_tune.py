@@ -308,3 +308,29 @@ def test_tune_command_writes_table_and_plots(trace_run, tmp_path, capsys):
     assert "| min_steps_before_stop |" in text and "first recorded at step 20" in text
     assert main(["--from", src, "--param", "quality_threshold", "--out", str(tmp_path / "q")]) == 2
     assert "no trajectory quality" in capsys.readouterr().err
+
+
+# -- alternative termination scores (study only) -----------------------------------------------
+def test_study_scores_agree_with_the_detector_and_ignore_brightness():
+    from sct_core.termination import Preprocess, TerminationDetector
+    from sct_core.termination_methods import ContrastiveScore, MaskedScore, PearsonScore, change_mask
+
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (6, 32, 32, 3)).astype(np.uint8)
+    prep = Preprocess(16, True)
+    vec = np.stack([prep(i) for i in images])
+    det = TerminationDetector(0.9, prep)
+    det.extend(images[:3], "t")
+    want = [det.best_match(i, "t").score for i in images[3:]]
+    np.testing.assert_allclose(PearsonScore(vec[:3])(vec[3:]), want, atol=1e-6)
+    mask = change_mask(vec[:3], vec[3:4], keep=0.25)
+    assert mask.sum() == 64
+    for score in (
+        ContrastiveScore(vec[:3], vec[3:4]),
+        MaskedScore(vec[:3], mask),
+        ContrastiveScore(vec[:3], vec[3:4], mask),
+    ):
+        np.testing.assert_allclose(score(vec[4:] * 0.5 + 20.0), score(vec[4:]), atol=1e-5)
+    # a remembered negative scores S_pos - 1 against itself: below any positive's own score 1 - S_neg
+    c = ContrastiveScore(vec[:3], vec[3:4])
+    assert c(vec[3:4])[0] < 0 < c(vec[:1])[0]

@@ -4,6 +4,9 @@
   with `env="libero"` its LIBERO variant (rim grasps, heights from the surface under the object).
 - `openvla`: a local checkpoint (`checkpoint_dir`, `unnorm_key`, `device`, `dtype`, `center_crop`,
   `camera`), see `sct_core.policies.openvla`.
+- `tinyvla`: the tiny learned VLA (docs/tinyvla.md) through the `openvla` path: `checkpoint_dir`
+  (default `models/tinyvla-<suite>` of this repository, so `suite=` is then required), `unnorm_key`
+  and the other `openvla` options.
 - `remote`: a server speaking OpenVLA's `POST /act` (`url`, `unnorm_key`, `timeout_s`, `retries`,
   `backoff_s`, `center_crop`, `camera`, `send_state`, `openvla_gripper`), see `remote`.
 
@@ -15,11 +18,12 @@ String values (from `key=value` command-line pairs) are converted to the config 
 from __future__ import annotations
 
 from dataclasses import fields
+from pathlib import Path
 
 from sct_core.envs.base import ActionSpec
 from sct_core.policies.base import Policy
 
-POLICY_NAMES = ("scripted", "openvla", "remote")
+POLICY_NAMES = ("scripted", "openvla", "tinyvla", "remote")
 SCRIPTED_PRESETS = ("default", "expert")
 
 
@@ -62,6 +66,36 @@ def _accepted(name: str, kwargs: dict, accepted: set[str], required: tuple[str, 
     return kw
 
 
+def tinyvla_checkpoint(suite: str) -> Path:
+    """The shipped checkpoint folder of the tiny VLA for an embedded suite: `models/tinyvla-<suite>`."""
+    import sct_core
+
+    return Path(sct_core.__file__).resolve().parents[1] / "models" / f"tinyvla-{suite}"
+
+
+def _tinyvla(kwargs: dict) -> Policy:
+    from sct_core.policies.openvla import OpenVLAPolicy, OpenVLAPolicyConfig
+
+    kwargs = dict(kwargs)
+    suite = kwargs.pop("suite", None)
+    if kwargs.get("checkpoint_dir") is None:
+        if suite is None:
+            raise ValueError(
+                "make_policy('tinyvla') needs suite=... (for its default checkpoint) or checkpoint_dir=..."
+            )
+        folder = tinyvla_checkpoint(suite)
+        if not folder.is_dir():
+            shipped = sorted(p.name for p in folder.parent.glob("tinyvla-*"))
+            raise ValueError(
+                f"no shipped tiny VLA for suite {suite!r} ({folder} is missing; shipped: "
+                f"{', '.join(shipped) or 'none'}); train one (docs/tinyvla.md) and pass checkpoint_dir=..."
+            )
+        kwargs["checkpoint_dir"] = str(folder)
+    policy = OpenVLAPolicy(**_config_kwargs("tinyvla", OpenVLAPolicyConfig, kwargs, ("checkpoint_dir",)))
+    policy.name = "tinyvla"
+    return policy
+
+
 def make_policy(name: str, action_spec: ActionSpec, env: str = "embedded", **kwargs) -> Policy:
     """Build the policy called `name` (one of `POLICY_NAMES`) for the env `env` ("embedded" or
     "libero") with `action_spec`."""
@@ -83,6 +117,8 @@ def make_policy(name: str, action_spec: ActionSpec, env: str = "embedded", **kwa
         from sct_core.policies.openvla import OpenVLAPolicy, OpenVLAPolicyConfig
 
         return OpenVLAPolicy(**_config_kwargs(name, OpenVLAPolicyConfig, kwargs, ("checkpoint_dir",)))
+    if name == "tinyvla":
+        return _tinyvla(kwargs)
     if name == "remote":
         from sct_core.policies.remote import RemotePolicy, RemotePolicyConfig
 

@@ -13,6 +13,12 @@ Per step (as `run_libero_eval.py` + `get_vla_action`): JPEG round trip + lanczos
 OpenVLA prompt, `predict_action(..., unnorm_key=..., do_sample=False)`, then LIBERO's gripper
 convention. `features(obs)` is the mean over patches of
 the vision backbone's output, captured during `act` so it costs nothing extra.
+
+OpenVLA-OFT's extensions, read from the model's config when present (the tiny VLA uses them):
+`num_images_in_input` > 1 adds the wrist camera, preprocessed the same way and stacked along the
+channels of `pixel_values`; `use_proprio` passes `proprio=` (eef pos, eef quat wxyz, gripper
+opening; the model normalises it); a `predict_action` that returns a chunk (K, 7) is executed
+open-loop for `num_open_loop_steps` steps before the model is asked again.
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ class OpenVLAPolicyConfig:
     center_crop: bool = False  # OpenVLA's 0.9-area centre crop (for checkpoints trained with it)
     camera: str = "agentview"  # which Observation image the model sees
     resize: str = "auto"  # OpenVLA's JPEG + lanczos step: auto (if not 224 yet) | always | never
+    wrist_camera: str = "wrist"  # second image, for checkpoints with num_images_in_input > 1 (OFT)
 
     def __post_init__(self):
         if not isinstance(self.checkpoint_dir, (str, Path)) or not str(self.checkpoint_dir):
@@ -104,9 +111,10 @@ class OpenVLAPolicy:
         center_crop: bool = False,
         camera: str = "agentview",
         resize: str = "auto",
+        wrist_camera: str = "wrist",
     ):
         self.config = OpenVLAPolicyConfig(
-            str(checkpoint_dir), unnorm_key, device, dtype, center_crop, camera, resize
+            str(checkpoint_dir), unnorm_key, device, dtype, center_crop, camera, resize, wrist_camera
         )
         info = inspect_checkpoint(self.config.checkpoint_dir)  # file checks before any heavy import
         self.norm_stats = info.norm_stats
@@ -115,6 +123,11 @@ class OpenVLAPolicy:
         self.device = _pick_device(self.config.device)
         self.dtype = _pick_dtype(self.config.dtype, self.device)
         self.model, self.tokenizer = _load(info, self.device, self.dtype)
+        model_cfg = self.model.config
+        self.num_images = int(getattr(model_cfg, "num_images_in_input", 1))
+        self.use_proprio = bool(getattr(model_cfg, "use_proprio", False))
+        self.open_loop_steps = int(getattr(model_cfg, "num_open_loop_steps", 1))
+        self._queue: list[np.ndarray] = []  # the rest of the current action chunk (env convention)
         self._patches = None  # last vision-backbone output, set by a forward hook
         # (observation, features) of the last act: holding the object itself makes `is` a safe key
         self._feature_cache: tuple[Observation, np.ndarray] | None = None
@@ -125,16 +138,21 @@ class OpenVLAPolicy:
 
     # --- Policy protocol ---------------------------------------------------------------------
     def reset(self, task: TaskSpec, seed: int) -> None:
-        # OpenVLA is stateless between steps and decodes greedily: nothing to reset but the cache
+        # OpenVLA decodes greedily: nothing to reset but the cache and an unfinished action chunk
         self._feature_cache = None
+        self._queue = []
 
     def act(self, obs: Observation) -> np.ndarray:
-        image = self._preprocess(obs)
-        self._patches = None
-        raw = self.predict_raw(image, obs.instruction)
-        if self._patches is not None:
-            self._feature_cache = (obs, self._pool(self._patches))
-        return gripper_to_env(raw)
+        if not self._queue:
+            image = self._preprocess(obs)
+            wrist = self._preprocess(obs, self.config.wrist_camera) if self.num_images > 1 else None
+            proprio = np.r_[obs.eef_pos, obs.eef_quat, obs.gripper] if self.use_proprio else None
+            self._patches = None
+            chunk = self.predict_chunk(image, obs.instruction, wrist_image=wrist, proprio=proprio)
+            if self._patches is not None:
+                self._feature_cache = (obs, self._pool(self._patches))
+            self._queue = [gripper_to_env(a) for a in chunk[: max(1, self.open_loop_steps)]]
+        return self._queue.pop(0)
 
     def features(self, obs: Observation) -> np.ndarray:
         """Mean-pooled vision-backbone patch features (F,) of the preprocessed camera image."""
@@ -151,22 +169,51 @@ class OpenVLAPolicy:
         return self._image_features(np.zeros((224, 224, 3), np.uint8)).shape[0]
 
     # --- the model call, shared with `vla-sct serve-policy` -----------------------------------
-    def predict_raw(self, image: np.ndarray, instruction: str, unnorm_key: str | None = None) -> np.ndarray:
+    def predict_raw(
+        self,
+        image: np.ndarray,
+        instruction: str,
+        unnorm_key: str | None = None,
+        wrist_image: np.ndarray | None = None,
+        proprio: np.ndarray | None = None,
+    ) -> np.ndarray:
         """`predict_action` on an already preprocessed image: OpenVLA's raw (7,) action, gripper in
-        the dataset convention (what OpenVLA's deploy.py server answers)."""
+        the dataset convention (what OpenVLA's deploy.py server answers); of a chunk, its first."""
+        return self.predict_chunk(image, instruction, unnorm_key, wrist_image, proprio)[0]
+
+    def predict_chunk(
+        self,
+        image: np.ndarray,
+        instruction: str,
+        unnorm_key: str | None = None,
+        wrist_image: np.ndarray | None = None,
+        proprio: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """As `predict_raw`, all actions the model returns: (K, 7), K = 1 for OpenVLA itself. The
+        OFT inputs `wrist_image` and `proprio` are passed only when given."""
         import torch
 
         key = self.unnorm_key if unnorm_key is None else resolve_unnorm_key(self.norm_stats, unnorm_key)
         tokens = self.tokenizer(openvla_prompt(instruction), return_tensors="pt")
+        pixel_values = self._pixel_values(check_image(image))
+        extra = {}
+        if wrist_image is not None:
+            wrist = self._pixel_values(check_image(wrist_image, "wrist_image"))
+            pixel_values = torch.cat([pixel_values, wrist], dim=1)  # OFT: images stacked on channels
+        if proprio is not None:
+            extra["proprio"] = torch.as_tensor(np.asarray(proprio, np.float32))[None].to(self.device)
         with torch.inference_mode():
             raw = self.model.predict_action(
                 input_ids=tokens["input_ids"].to(self.device),
                 attention_mask=tokens["attention_mask"].to(self.device),
-                pixel_values=self._pixel_values(check_image(image)),
+                pixel_values=pixel_values,
                 unnorm_key=key,
                 do_sample=False,
+                **extra,
             )
-        return check_action(raw, "predict_action output")
+        raw = np.asarray(raw, dtype=np.float64)
+        chunk = raw if raw.ndim == 2 else raw[None]
+        return np.stack([check_action(a, "predict_action output") for a in chunk])
 
     # --- helpers ------------------------------------------------------------------------------
     def _pixel_values(self, image: np.ndarray):
@@ -174,10 +221,11 @@ class OpenVLAPolicy:
 
         return torch.from_numpy(self.transform(image))[None].to(self.device, self.dtype)
 
-    def _preprocess(self, obs: Observation) -> np.ndarray:
-        if self.config.camera not in obs.images:
-            raise ValueError(f"observation has no {self.config.camera!r} image (has {sorted(obs.images)})")
-        return preprocess_image(obs.images[self.config.camera], self.config.center_crop, self.config.resize)
+    def _preprocess(self, obs: Observation, camera: str | None = None) -> np.ndarray:
+        camera = camera or self.config.camera
+        if camera not in obs.images:
+            raise ValueError(f"observation has no {camera!r} image (has {sorted(obs.images)})")
+        return preprocess_image(obs.images[camera], self.config.center_crop, self.config.resize)
 
     def _image_features(self, image: np.ndarray) -> np.ndarray:
         if self._backbone is None:

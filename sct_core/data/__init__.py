@@ -1,0 +1,1 @@
+"""Demonstration datasets: `collect` (expert rollouts -> parquet) and `dataset` (schema, loading)."""

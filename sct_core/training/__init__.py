@@ -1,0 +1,1 @@
+"""Training the tiny VLA (`vla-sct train`): data tensors, the loop, curves."""

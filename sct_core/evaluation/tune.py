@@ -52,6 +52,7 @@ import numpy as np
 import tyro
 
 from sct_core.atomic import atomic_write_text
+from sct_core.config import SCTConfig
 from sct_core.evaluation.traces import Traces, load_traces
 
 PARAMS = ("tau", "min_steps_before_stop", "quality_threshold")
@@ -372,6 +373,11 @@ def _stop_report(cfg: TuneConfig, traces: Traces, values: list[float], out: Path
     m0 = cfg.min_steps if cfg.min_steps is not None else int(run.get("min_steps_before_stop", 0))
     data = StopData.from_traces(traces)
     notes = _stop_notes(traces, data)
+    if cfg.param == "min_steps_before_stop" and cfg.tau is None and not tau0 < 1.0:
+        tau0 = SCTConfig().tau
+        notes.append(
+            f"the traces were recorded with tau 1.0 (nothing stops): min steps tuned at tau {tau0:g} (--tau)"
+        )
     if cfg.param == "tau":
         fixed = f"min_steps_before_stop = {m0}"
 

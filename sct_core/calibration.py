@@ -22,6 +22,7 @@ in docs/calibration.md.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
@@ -92,11 +93,36 @@ def rollout_window(env, policy, task, init_state: int, seed: int, window: int) -
     return np.asarray(pos), np.asarray(quat)
 
 
+def check_against_benchmark(args: CalibrationArgs) -> None:
+    """`ValueError` (one line naming the flag and its valid range) for suites, task and initial-state
+    counts the embedded benchmark does not have."""
+    from sct_core.envs.factory import suites_for
+    from sct_core.envs.tabletop.suites import get_suite
+
+    known = suites_for("embedded")
+    unknown = [s for s in args.suites if s not in known]
+    if unknown:
+        raise ValueError(f"--suites: unknown suite {unknown[0]!r}; choose from {', '.join(known)}")
+    defs = [get_suite(s) for s in args.suites]
+    states = min(d.num_init_states for d in defs)
+    if args.init_states > states:
+        raise ValueError(
+            f"--init-states must be in 1..{states} (initial states per task), got {args.init_states}"
+        )
+    tasks = min(len(d.tasks) for d in defs)
+    if args.tasks_per_suite is not None and args.tasks_per_suite > tasks:
+        raise ValueError(
+            f"--tasks-per-suite must be in 1..{tasks} (tasks per suite in {', '.join(args.suites)}),"
+            f" got {args.tasks_per_suite}"
+        )
+
+
 def collect(args: CalibrationArgs) -> list[WindowSample]:
     """Roll out expert and degraded windows on the embedded benchmark (progress shown)."""
     from sct_core.envs.factory import make_env
     from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
 
+    check_against_benchmark(args)
     evaluator = TrajectoryEvaluator()
     kinds = {"expert": ScriptedPolicyConfig.expert(), "degraded": ScriptedPolicyConfig.default()}
     samples: list[WindowSample] = []
@@ -238,6 +264,11 @@ def report(samples: Sequence[WindowSample], config: TrajectoryConfig, threshold:
 
 def main(argv: list[str], prog: str) -> int:
     args = tyro.cli(CalibrationArgs, args=argv, prog=prog)
+    try:
+        check_against_benchmark(args)
+    except ValueError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
     samples = collect(args)
     expert = [s.raw for s in samples if s.kind == "expert"]
     degraded = [s.raw for s in samples if s.kind == "degraded"]

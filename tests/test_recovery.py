@@ -407,3 +407,17 @@ def test_a_live_pid_that_is_not_the_holder_does_not_keep_the_lock(tmp_path):
     with pytest.raises(FolderLockedError, match="unreadable; delete it if no run is writing there"):
         OutputLock(tmp_path).acquire()
     assert path.read_text() == "garbage"  # a lock it cannot judge is left alone
+
+
+# --- item 10 (calibrate): out-of-range choices are one line naming the valid range -------------------
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--suites", "nosuch"], "--suites: unknown suite 'nosuch'; choose from spatial, object, goal, long"),
+        (["--suites", "spatial", "nosuch"], "unknown suite 'nosuch'"),
+        (["--init-states", "99"], "--init-states must be in 1..50 (initial states per task), got 99"),
+        (["--suites", "long", "--tasks-per-suite", "7"], "--tasks-per-suite must be in 1..6"),
+    ],
+)
+def test_calibrate_rejects_out_of_range_choices_in_one_line(args, message):
+    _one_line_error(_cli("calibrate", *args, timeout=60), "vla-sct calibrate: ", message)

@@ -334,3 +334,57 @@ def test_study_scores_agree_with_the_detector_and_ignore_brightness():
     # a remembered negative scores S_pos - 1 against itself: below any positive's own score 1 - S_neg
     c = ContrastiveScore(vec[:3], vec[3:4])
     assert c(vec[3:4])[0] < 0 < c(vec[:1])[0]
+
+
+def test_quality_report_on_synthetic_traces(tmp_path):
+    import json
+
+    from sct_core.config import config_to_dict
+    from sct_core.evaluation.traces import EpisodeTrace, config_hash
+
+    cfg = config_to_dict(with_modules(SCTConfig(), "ab"))
+    rng = np.random.default_rng(3)
+    eps, qmins, fails = [], [], []
+    for e in range(40):
+        fail = bool(rng.random() < 0.4)
+        qmin = float(np.clip(rng.normal(0.6 if fail else 0.8, 0.1), 0, 1))
+        q = np.full(30, np.nan)
+        q[23:] = qmin + np.r_[0.0, rng.random(6) * 0.1]  # the lowest value first, then higher ones
+        zeros = np.zeros(30)
+        steps = {
+            "step": np.arange(30, dtype=np.int32),
+            "efficiency": q,
+            "stability": q,
+            "smoothness": q,
+            "quality": q,
+            "quality_threshold": zeros + 0.75,
+            "gate_open": zeros > 0,
+            "perturbed": np.arange(30) == 29 if e == 0 else zeros > 0,
+            "perturbation_norm": zeros,
+            "s_max": zeros + np.nan,
+            "best_index": np.full(30, -1, np.int32),
+            "tau": zeros + np.nan,
+            "goal_holds": zeros > 0 if fail else np.arange(30) > 20,
+            "stop": zeros > 0,
+        }
+        info = dict(
+            episode_id=f"q{e}", env="embedded", suite="spatial", row="", task_id=0, init_state=e,
+            task_max_steps=30, seed=e, modules="ab", protocol="first-success",
+            outcome="failure" if fail else "success", config_hash=config_hash(cfg),
+            config_json=json.dumps(cfg),
+        )  # fmt: skip
+        eps.append(EpisodeTrace(info, steps))
+        qmins.append(qmin)
+        fails.append(fail)
+    write_traces(tmp_path / "q.parquet", eps)
+    text = tune(TuneConfig(source=tmp_path / "q.parquet", param="quality_threshold", values=("0.5,0.7,0.9",)))
+    qmins, fails = np.array(qmins), np.array(fails)
+    u = mannwhitneyu(-qmins[fails], -qmins[~fails]).statistic / (fails.sum() * (~fails).sum())
+    assert f"AUROC {u:.3f}" in text
+    assert "1 of 40 episodes were perturbed" in text
+    for v in (0.5, 0.7, 0.9):
+        assert (
+            f"| {v:g} | {100 * (qmins < v).mean():.1f} |" in text
+            or f"| {v:g} * | {100 * (qmins < v).mean():.1f} |" in text
+        )
+    assert (tmp_path / "tune-quality_threshold" / "tune-quality_threshold.png").stat().st_size > 0

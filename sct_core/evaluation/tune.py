@@ -41,6 +41,7 @@ failures minus among successes) on the select half.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import sys
@@ -132,8 +133,20 @@ def curves(scores, labels) -> Curves:
 
 
 # -- termination -------------------------------------------------------------------------------
+class _PerEpisode:
+    """For frozen dataclasses of arrays with the episodes on axis 0 (one field `episode_ids`)."""
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episode_ids)
+
+    def subset(self, keep: np.ndarray):
+        """The same data for the episodes selected by `keep` (a mask or indices)."""
+        return type(self)(*(getattr(self, f.name)[keep] for f in dataclasses.fields(self)))
+
+
 @dataclass(frozen=True)
-class StopData:
+class StopData(_PerEpisode):
     """Termination traces of E episodes as (E, T) arrays, T the longest episode."""
 
     s_max: np.ndarray  # float64, NaN where not computed or past the end
@@ -144,13 +157,6 @@ class StopData:
     recorded_stop: np.ndarray  # (E,) the step at which the recorded episode stopped, -1 if it did not
     episode_ids: np.ndarray
     suites: np.ndarray
-
-    @property
-    def num_episodes(self) -> int:
-        return len(self.lengths)
-
-    def subset(self, keep: np.ndarray) -> StopData:
-        return StopData(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
 
     @staticmethod
     def from_traces(traces: Traces) -> StopData:
@@ -228,19 +234,12 @@ def stop_outcome(data: StopData, tau: float, min_steps: int, value: float | None
 
 # -- quality threshold -------------------------------------------------------------------------
 @dataclass(frozen=True)
-class QualityData:
+class QualityData(_PerEpisode):
     min_quality: np.ndarray  # (E,) lowest evaluated quality (NaN: never evaluated)
     failure: np.ndarray  # (E,) bool
     perturbed: np.ndarray  # (E,) bool: some step was perturbed
     episode_ids: np.ndarray
     suites: np.ndarray
-
-    @property
-    def num_episodes(self) -> int:
-        return len(self.failure)
-
-    def subset(self, keep: np.ndarray) -> QualityData:
-        return QualityData(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
 
     @staticmethod
     def from_traces(traces: Traces) -> QualityData:

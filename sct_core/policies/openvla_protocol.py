@@ -12,6 +12,12 @@ scripted stand-in cannot act from a picture, so our client may also send
 "action_spec": {ActionSpec fields}}` and `"state": {"step", "sim_time", "eef_pos", "eef_quat",
 "gripper", "privileged": {name: array}}`. A server that serves such a policy requires them; the
 episode id tells it when to reset the policy.
+
+OpenVLA-OFT's extra inputs (optional; for checkpoints with `num_images_in_input` > 1 or
+`use_proprio`, such as the tiny VLA): `"wrist_image"`: uint8 HxWx3 (the second camera, preprocessed
+like `image`), `"proprio"`: 8 numbers (eef position, eef quaternion wxyz, gripper opening). OFT's
+own server names them in its `observation` dict; here they sit beside `image`. Without them such a
+checkpoint answers from the image and instruction alone.
 """
 
 from __future__ import annotations
@@ -44,6 +50,8 @@ class ActRequest:
     episode: dict | None = None  # vla-sct extension, validated by `episode_from_request`
     state: dict | None = None  # vla-sct extension, validated by `observation_from_request`
     encoded: bool = False  # the body used the {"encoded": ...} form: answer double-encoded too
+    wrist_image: np.ndarray | None = None  # OpenVLA-OFT extension: second camera
+    proprio: np.ndarray | None = None  # OpenVLA-OFT extension: (8,) eef pos, quat wxyz, gripper
 
 
 # --- client side ----------------------------------------------------------------------------------
@@ -102,10 +110,15 @@ def decode_request(body: bytes) -> ActRequest:
     image = payload.get("image")
     if not isinstance(image, np.ndarray):
         raise ProtocolError(f"'image' must be a json_numpy uint8 HxWx3 array, got {type(image).__name__}")
-    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or min(image.shape[:2]) < 1:
-        raise ProtocolError(f"'image' must be uint8 HxWx3, got dtype {image.dtype} shape {image.shape}")
-    if max(image.shape[:2]) > MAX_IMAGE_SIDE:
-        raise ProtocolError(f"'image' sides must be <= {MAX_IMAGE_SIDE}, got {image.shape[:2]}")
+    _check_image(image, "image")
+    wrist = payload.get("wrist_image")
+    if wrist is not None:
+        if not isinstance(wrist, np.ndarray):
+            raise ProtocolError(
+                f"'wrist_image' must be a json_numpy uint8 HxWx3 array, got {type(wrist).__name__}"
+            )
+        _check_image(wrist, "wrist_image")
+    proprio = None if payload.get("proprio") is None else _vector(payload, "proprio", 8, "body")
     instruction = payload.get("instruction")
     if not isinstance(instruction, str) or not instruction.strip():
         raise ProtocolError(f"'instruction' must be a non-empty string, got {instruction!r:.100}")
@@ -119,7 +132,16 @@ def decode_request(body: bytes) -> ActRequest:
     for name in ("episode", "state"):
         if payload.get(name) is not None and not isinstance(payload[name], dict):
             raise ProtocolError(f"'{name}' must be an object, got {type(payload[name]).__name__}")
-    return ActRequest(image, instruction, unnorm_key, payload.get("episode"), payload.get("state"), encoded)
+    return ActRequest(
+        image, instruction, unnorm_key, payload.get("episode"), payload.get("state"), encoded, wrist, proprio
+    )
+
+
+def _check_image(image: np.ndarray, name: str) -> None:
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or min(image.shape[:2]) < 1:
+        raise ProtocolError(f"'{name}' must be uint8 HxWx3, got dtype {image.dtype} shape {image.shape}")
+    if max(image.shape[:2]) > MAX_IMAGE_SIDE:
+        raise ProtocolError(f"'{name}' sides must be <= {MAX_IMAGE_SIDE}, got {image.shape[:2]}")
 
 
 def encode_answer(action: np.ndarray, double: bool = False) -> str:

@@ -6,6 +6,10 @@ convention (0 close, 1 open) whatever the policy, so one client post-processing 
 
 - `--policy openvla`: the local checkpoint; the image is used as sent (the client preprocesses, as
   with deploy.py) and `unnorm_key` may be chosen per request.
+- `--policy tinyvla`: the tiny learned VLA (docs/tinyvla.md), served like `openvla`; its checkpoint
+  is `--checkpoint` or the shipped `models/tinyvla-<--suite>`. A plain OpenVLA request (one image of
+  any size, resized by the checkpoint's processor, + instruction) is answered; OpenVLA-OFT's
+  `wrist_image` and `proprio` fields, when sent, are used too (see `openvla_protocol`).
 - `--policy scripted`: the privileged stand-in, which needs the vla-sct extension fields (`episode`,
   `state`); our client sends them after `GET /health` says `needs_state`. One policy instance per
   episode id (bounded, least recently used evicted), so several evaluation workers can share a
@@ -52,10 +56,11 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 class ServeConfig:
     """Serve a policy over OpenVLA's POST /act protocol."""
 
-    policy: Literal["scripted", "openvla"] = "openvla"
+    policy: Literal["scripted", "openvla", "tinyvla"] = "openvla"
     host: str = "127.0.0.1"  # 0.0.0.0 exposes the policy to your network
     port: int = 8000
-    checkpoint: str | None = None  # --policy openvla: local checkpoint folder
+    checkpoint: str | None = None  # --policy openvla: local checkpoint folder (tinyvla: optional)
+    suite: str = "spatial"  # --policy tinyvla without --checkpoint: serve models/tinyvla-<suite>
     unnorm_key: str | None = None  # --policy openvla: default dataset statistics key
     device: str = "auto"
     dtype: str = "auto"
@@ -64,8 +69,8 @@ class ServeConfig:
     max_sessions: int = 64  # --policy scripted: episodes kept at once
 
     def __post_init__(self):
-        if self.policy not in ("scripted", "openvla"):
-            raise ValueError(f"policy must be 'scripted' or 'openvla', got {self.policy!r}")
+        if self.policy not in ("scripted", "openvla", "tinyvla"):
+            raise ValueError(f"policy must be 'scripted', 'openvla' or 'tinyvla', got {self.policy!r}")
         if self.policy == "openvla" and not self.checkpoint:
             raise ValueError("--policy openvla needs --checkpoint PATH (a local OpenVLA checkpoint folder)")
         if not (isinstance(self.port, int) and 0 <= self.port <= 65535):
@@ -101,7 +106,9 @@ class ServedOpenVLA:
             key = resolve_unnorm_key(self.policy.norm_stats, request.unnorm_key or self.policy.unnorm_key)
         except ValueError as exc:
             raise ProtocolError(str(exc)) from exc
-        return self.policy.predict_raw(request.image, request.instruction, key)
+        return self.policy.predict_raw(
+            request.image, request.instruction, key, request.wrist_image, request.proprio
+        )
 
     def info(self) -> dict:
         return {"unnorm_keys": sorted(self.policy.norm_stats), "default_unnorm_key": self.policy.unnorm_key}
@@ -190,6 +197,11 @@ def build_served(cfg: ServeConfig) -> ServedPolicy:
             checkpoint_dir=cfg.checkpoint, unnorm_key=cfg.unnorm_key, device=cfg.device, dtype=cfg.dtype
         )
         return ServedOpenVLA(make_policy("openvla", None, **kw))
+    if cfg.policy == "tinyvla":
+        kw = dict(
+            checkpoint_dir=cfg.checkpoint, unnorm_key=cfg.unnorm_key, device=cfg.device, dtype=cfg.dtype
+        )
+        return ServedOpenVLA(make_policy("tinyvla", None, suite=cfg.suite, **kw))
     return ServedStateful(
         "scripted", lambda spec: make_policy("scripted", spec, preset=cfg.scripted_preset), cfg.max_sessions
     )

@@ -91,6 +91,20 @@ def test_recorder_keeps_what_the_records_say(recorded):
     assert tr.info["outcome"] == res.outcome and tr.info["protocol"] == "self-stop"
     assert (tr.info["suite"], tr.info["task_id"], tr.info["init_state"]) == ("spatial", TASK, 1)
     assert tr.info["config_hash"] == config_hash(config_to_dict(ep.controller.config))
+    assert rec.current() is None
+
+
+def test_current_episode_so_far(env):
+    pol = make_policy("scripted", env.action_spec, preset="expert")
+    rec = TraceRecorder()
+    ep = Episode(env, pol, _controller(env, pol, ExperienceMemory()), TASK, 2, seed=1, observers=[rec])
+    ep.start()
+    assert len(rec.current()) == 0
+    for _ in range(7):
+        ep.step()
+    now = rec.current()
+    assert len(now) == 7 and now.info["outcome"] == "" and not rec.episodes
+    np.testing.assert_array_equal(now.steps["goal_holds"], [r.goal_holds for r in ep.records])
 
 
 def test_round_trip(recorded, tmp_path):

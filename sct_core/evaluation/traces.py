@@ -189,14 +189,21 @@ class TraceRecorder:
     def on_episode_end(self, result) -> None:
         if self._info is None:  # the episode failed before it started: nothing to keep
             return
-        info = {**self._info, "outcome": result.outcome}
+        self.episodes.append(self._trace(result.outcome))
+        self._info, self._rows = None, []
+
+    def current(self) -> EpisodeTrace | None:
+        """The episode in progress so far (outcome ""), e.g. for the app's what-if marker; None
+        between episodes."""
+        return None if self._info is None else self._trace("")
+
+    def _trace(self, outcome: str) -> EpisodeTrace:
         cols = list(zip(*self._rows, strict=True)) if self._rows else [() for _ in STEP_COLUMNS]
         steps = {
             name: np.asarray(col, dtype=np.dtype(kind if kind != "bool" else np.bool_))
             for (name, kind), col in zip(STEP_COLUMNS.items(), cols, strict=True)
         }
-        self.episodes.append(EpisodeTrace(info, steps))
-        self._info, self._rows = None, []
+        return EpisodeTrace({**self._info, "outcome": outcome}, steps)
 
     def write(self, path: str | Path) -> Path:
         """`write_traces(path, self.episodes)`."""

@@ -289,6 +289,7 @@ def test_hung_server_times_out():
         ({"timeout_s": 0}, "timeout_s"),
         ({"retries": -1}, "retries"),
         ({"backoff_s": -1.0}, "backoff_s"),
+        ({"deadline_s": 0}, "deadline_s"),
     ],
 )
 def test_client_config_validation(kwargs, message):

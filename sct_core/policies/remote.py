@@ -42,9 +42,7 @@ class RemotePolicyError(RuntimeError):
 class RemotePolicyConfig:
     url: str  # server base URL or its /act endpoint, e.g. http://127.0.0.1:8000
     unnorm_key: str | None = None  # dataset statistics key sent with each request
-    timeout_s: float = (
-        30.0  # per attempt, wall clock (connect + send + answer); a 7B model answers in ~0.2 s on a GPU
-    )
+    timeout_s: float = 30.0  # per attempt, wall clock (connect, send, answer); 7B on a GPU: ~0.2 s
     retries: int = 2  # extra attempts after a transport failure or a 502/503/504
     backoff_s: float = 0.5  # wait before retry k is backoff_s * 2**k
     deadline_s: float | None = None  # whole act() call, retries and backoff included; None: their sum

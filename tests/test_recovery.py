@@ -29,6 +29,7 @@ import pytest
 
 from sct_core.config import SCTConfig, with_modules
 from sct_core.controller import SCTController
+from sct_core.envs.base import Observation
 from sct_core.envs.tabletop import TabletopEnv
 from sct_core.evaluation.lock import LOCK_NAME, FolderLockedError, OutputLock
 from sct_core.features import features_for
@@ -40,13 +41,11 @@ from sct_core.recording import read_recording
 from sct_core.runner import Episode
 
 REPO = Path(__file__).parents[1]
-VLA_SCT = REPO / ".venv" / "bin" / "vla-sct"
+VLA_SCT = Path(sys.executable).with_name("vla-sct")  # .venv/bin/vla-sct
 ACTION = np.array([0.1, 0, 0, 0, 0, 0, 1.0])
 
 
-def _obs():
-    from sct_core.envs.base import Observation
-
+def _obs() -> Observation:
     img = np.zeros((224, 224, 3), np.uint8)
     return Observation({"agentview": img}, np.zeros(3), np.array([1.0, 0, 0, 0]), 1.0, "lift", 0, 0.0, {})
 

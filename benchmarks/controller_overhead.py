@@ -10,56 +10,61 @@ opens in every episode) and reads the per-step timings the runner puts in every 
 LWME perturbation when the gate is open, termination matching) and `policy`.
 Target: mean SCT time <= 5 % of the env step time. Run with OPENBLAS_NUM_THREADS=1 (set below, as
 `vla-sct eval` does): multi-threaded BLAS on these small mat-vecs is ~10x slower on a loaded machine.
+Episodes run the way `vla-sct eval`'s workers run them: one stack per process and one controller
+per task (`sct_core.evaluation.rounds`), each episode with its own pickled copy of the memory, so
+the termination detector is kept while the success images are equal.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as `vla-sct eval` sets it: small mat-vecs
-
-import numpy as np  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from sct_core.config import SCTConfig  # noqa: E402
-from sct_core.controller import SCTController, task_key  # noqa: E402
-from sct_core.envs.tabletop import TabletopEnv  # noqa: E402
-from sct_core.features import features_for  # noqa: E402
-from sct_core.memory import ExperienceMemory  # noqa: E402
-from sct_core.policies.factory import make_policy  # noqa: E402
-from sct_core.runner import Episode, run_episode_delta  # noqa: E402
 
 
-def seed_memory(env, task_id: int, episodes: int) -> ExperienceMemory:
-    pol = make_policy("scripted", env.action_spec, preset="expert")
-    cfg = SCTConfig(module_ab=False, module_c=False)
+def seed_memory(stack, task_id: int, episodes: int):
+    """Successful expert episodes of the task (bare controller), as an evaluation's warm-up."""
+    from sct_core.memory import ExperienceMemory
+    from sct_core.stack import PolicySpec, build_stack
+
+    expert = stack.spec.replace(policy=PolicySpec(preset="expert"), modules="none")
     mem = ExperienceMemory()
-    for i in range(episodes):
-        ctrl = SCTController(cfg, ExperienceMemory(), features_for(pol, cfg), env.action_spec)
-        _, delta = run_episode_delta(env, pol, ctrl, task_id, 40 + i, i)
-        mem.merge(delta)
+    with build_stack(expert, env=stack.env) as ex:
+        for i in range(episodes):
+            episode = ex.episode(task_id, 40 + i, i)
+            episode.run()
+            mem.merge(episode.memory_delta())
     return mem
 
 
-def grown(base: ExperienceMemory, key: str, steps: int) -> ExperienceMemory:
+def grown(base, key: str, steps: int):
     """`base` replicated until it holds about `steps` step pairs (images replicated alike)."""
+    from sct_core.memory import ExperienceMemory
+
     mem = ExperienceMemory(capacity_steps_per_task=max(steps, 1), capacity_images_per_task=10_000)
     while mem.num_steps(key) < steps:
         mem.merge(base)
     return mem
 
 
-def measure(env, mem: ExperienceMemory, task_id: int, episodes: int, max_steps: int) -> dict:
-    pol = make_policy("scripted", env.action_spec, preset="default")
-    cfg = dataclasses.replace(SCTConfig(), quality_threshold=1.0, tau=1.0)
+def snapshot(mem):
+    """What an eval worker receives per episode: a pickled copy of the round's memory."""
+    import pickle
+
+    return pickle.loads(pickle.dumps(mem))
+
+
+def measure(spec, mem, task_id: int, episodes: int) -> dict:
+    """Episodes as `vla-sct eval`'s workers run them (`rounds.stack_for` / `controller_for`), each
+    with its own copy of the memory, reading the runner's per-step timings."""
+    import numpy as np
+
+    from sct_core.evaluation.rounds import EpisodeJob, controller_for, stack_for
+
     t = {"env": [], "sct": [], "policy": [], "sct_perturbed": [], "sct_plain": []}
     for i in range(episodes):
-        ctrl = SCTController(cfg, mem, features_for(pol, cfg), env.action_spec)
-        ep = Episode(env, pol, ctrl, task_id, i, seed=i, protocol="self-stop", max_steps=max_steps)
+        job = EpisodeJob("bench", i, spec, task_id, i, seed=i)
+        stack = stack_for(spec)
+        ep = stack.episode(task_id, i, i, controller=controller_for(job, stack, snapshot(mem)))
         ep.start()
         while not ep.done:
             r = ep.step()
@@ -81,9 +86,25 @@ def main() -> None:
     ap.add_argument("--max-steps", type=int, default=150)
     ap.add_argument("--sizes", default="0,1000,5000,20000", help="memory step pairs per task")
     args = ap.parse_args()
-    env = TabletopEnv(args.suite)
-    key = task_key(env.tasks()[args.task])
-    base = seed_memory(env, args.task, 5)
+    from sct_core.process_env import configure_process
+
+    configure_process()  # before mujoco and numpy's BLAS are imported
+    from rich.console import Console
+    from rich.table import Table
+
+    from sct_core.config import SCTConfig
+    from sct_core.evaluation.rounds import stack_for
+    from sct_core.memory import ExperienceMemory
+    from sct_core.stack import RunSpec
+
+    sct = dataclasses.replace(SCTConfig(), quality_threshold=1.0, tau=1.0)
+    spec = RunSpec(
+        suite=args.suite, cameras=("agentview", "wrist"), protocol="self-stop", max_steps=args.max_steps,
+        record="none", sct=sct,
+    )
+    stack = stack_for(spec)
+    key = stack.task(args.task).key
+    base = seed_memory(stack, args.task, 5)
     table = Table(title=f"SCT overhead per control step, {args.suite} task {args.task}, all modules on")
     cols = ["memory pairs", "images", "env ms", "policy ms", "SCT ms (all steps)", "SCT / env",
             "SCT ms gate-open steps", "SCT ms other steps", "gate-open steps"]  # fmt: skip
@@ -91,7 +112,7 @@ def main() -> None:
         table.add_column(c, justify="right")
     for size in (int(s) for s in args.sizes.split(",")):
         mem = grown(base, key, size) if size else ExperienceMemory()
-        m = measure(env, mem, args.task, args.episodes, args.max_steps)
+        m = measure(spec, mem, args.task, args.episodes)
         table.add_row(
             str(mem.num_steps(key)),
             str(mem.num_images(key)),

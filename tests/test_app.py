@@ -19,6 +19,7 @@ from app.images import ImagesView, fit
 from app.plots import plot_data
 from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, segment_colors, segments
 from app.view import AppView, Throttle
+from sct_core.envs.base import SceneInfo
 from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
 from sct_core.trajectory import TrajectoryScores
 
@@ -173,17 +174,22 @@ def test_camera_looks_at_the_objects_from_the_policy_camera_side():
     m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
-    position, look_at = camera_pose(m, d, turn_deg=0.0)
+    position, look_at = camera_pose(m, d.xpos, d.xquat, turn_deg=0.0)
     np.testing.assert_allclose(look_at, [0.1, 0, 0.05])  # the one free body
     np.testing.assert_allclose(position, look_at + 1.6 * (np.array([1, 0, 1]) - look_at))
-    turned, _ = camera_pose(m, d, turn_deg=90.0)
+    turned, _ = camera_pose(m, d.xpos, d.xquat, turn_deg=90.0)
     np.testing.assert_allclose(turned - look_at, [0, 1.6 * 0.9, 1.6 * 0.95], atol=1e-9)
+
+
+def scene_info(model, **kw) -> SceneInfo:
+    return SceneInfo(model, ("agentview",), 0.05, **kw)
 
 
 def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     m, d = model_data
     view = SceneView(server)
-    assert view.ensure_model(m, d) and not view.ensure_model(m, d)
+    assert view.ensure_model(scene_info(m), d.xpos, d.xquat)
+    assert not view.ensure_model(scene_info(m), d.xpos, d.xquat)
     assert view.mujoco is not None and not view.mujoco.camera_tracking_enabled
     path = np.array([[0, 0, 0.3], [0.1, 0, 0.3], [0.2, 0.1, 0.3]])
     view.update_paths(path, path * 0.5, np.array([False, True, False]))
@@ -196,10 +202,11 @@ def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     np.testing.assert_allclose(view.arrows.points[1, 1] - view.arrows.points[1, 0], [0, 0.12, 0], atol=1e-6)
     view.show_actions(path[-1], np.zeros(7), None)
     assert not view.arrows.visible
-    view.update_bodies(d.xpos, d.xquat)  # from record arrays, mocap body included
-    # a different model (another suite) rebuilds the scene; robosuite's collision group is hidden
-    assert view.ensure_model(mujoco.MjModel.from_xml_string(XML), d, robosuite=True)
+    # a different model (another suite) rebuilds the scene; the groups the scene hides are hidden
+    other = scene_info(mujoco.MjModel.from_xml_string(XML), hidden_geom_groups=(0,), hide_sites=True)
+    assert view.ensure_model(other, d.xpos, d.xquat)
     assert not view.mujoco.geom_groups_visible[0] and view.mujoco.geom_groups_visible[1]
+    assert not any(view.mujoco.site_groups_visible)
 
 
 def test_images_composite_camera_and_top_matches(server):
@@ -245,7 +252,7 @@ def test_view_redraws_the_scene_slower_than_the_gauges_while_playing(server, mod
     page = build_page(server, NoControls(), SCTConfig(), ("spatial",), "spatial")
     now = [0.0]
     view = AppView(server, page, scene_hz=2.0, clock=lambda: now[0])
-    view.scene.ensure_model(m, d)
+    view.scene.ensure_model(scene_info(m), d.xpos, d.xquat)
     drawn_points = lambda: len(view.scene.executed.points) + 1  # noqa: E731 - segments + 1
     for step, t in enumerate((0.0, 0.05, 0.15, 0.3, 0.5)):
         now[0] = t
@@ -267,20 +274,21 @@ def test_view_redraws_the_scene_slower_than_the_gauges_while_playing(server, mod
 # -- the real app: embedded benchmark, scripted policy, SCT controller, runner, recorder -------
 
 
-@pytest.fixture(scope="module")
-def app(tmp_path_factory):
+@pytest.fixture
+def app(tmp_path):
+    """A fresh app per test (no test depends on what another left behind)."""
     from app.main import AppConfig, serve
+    from sct_core.stack import RunSpec
 
-    tmp = tmp_path_factory.mktemp("app")
-    cfg = AppConfig(port=0, memory=tmp / "memory.npz", record_dir=tmp / "rec", warmup_episodes=2)
-    with serve(cfg) as (session, _):
+    run = RunSpec(memory=tmp_path / "memory.npz", record_dir=tmp_path / "rec", warmup_episodes=2)
+    with serve(AppConfig(run=run, port=0)) as (session, _):
         yield session
 
 
 def test_controls_exist_for_every_knob_and_action(app):
     from sct_core.config import TUNABLES, get_path
 
-    page = app.page
+    page = app.view.page
     assert set(page.knobs.sliders) == {t.path for t in TUNABLES.values()}
     for path, slider in page.knobs.sliders.items():
         assert slider.value == get_path(app.config, path)
@@ -290,141 +298,139 @@ def test_controls_exist_for_every_knob_and_action(app):
     assert page.memory.buttons.options == ("Warm up", "Clear", "Reload")
     assert page.episode.suite.options == ("spatial", "object", "goal", "long")
     assert page.episode.task.value.startswith("0: ")
-    assert len(page.episode.task.options) == len(app.env.tasks())
-    assert "vla-sct replay" in page.recording.text.content or "No recording" in page.recording.text.content
+    assert len(page.episode.task.options) == len(app.stack.tasks())
+    assert app.stack.recorder.path.name in page.recording.text.content  # the open episode's file
     assert app.view.scene.mujoco is not None  # the MuJoCo scene is drawn
 
 
 def test_step_advances_the_episode_and_the_page(app):
-    app.start_episode()
-    assert app.page.gauges.step.value == 0
+    page = app.view.page
+    assert page.gauges.step.value == 0
     record = app.step()
     assert record is not None and record.step == 0
-    assert app.page.gauges.step.value == 1
+    assert page.gauges.step.value == 1
     assert len(app.view.history) == 1
     np.testing.assert_allclose(app.view.scene.executed.points[-1, 1], record.eef_pos, atol=1e-6)
     # the Step button goes through the worker thread
-    app.page.episode.transport.value = "Step"
+    page.episode.transport.value = "Step"
     app.wait_idle()
-    assert len(app.episode.records) == 2 and app.page.gauges.step.value == 2
+    assert len(app.episode.records) == 2 and page.gauges.step.value == 2
 
 
 def test_slider_change_reaches_the_controller_from_the_next_step(app):
-    app.start_episode()
+    page, controller = app.view.page, app.stack.controller
     app.step()
-    old = app.controller.config.tau
-    app.page.knobs.sliders["tau"].value = 0.9  # same path as a browser drag (callback runs)
+    old = controller.config.tau
+    page.knobs.sliders["tau"].value = 0.9  # same path as a browser drag (callback runs)
     assert app.config.tau == 0.9
-    assert app.controller.config.tau == old  # not in the middle of a step
+    assert controller.config.tau == old  # not in the middle of a step
     record = app.step()
-    assert app.controller.config.tau == 0.9
+    assert controller.config.tau == 0.9
     assert any("tau" in event for event in record.events)  # the change is recorded
-    app.page.knobs.module_c.value = False
+    page.knobs.module_c.value = False
     app.step()
-    assert app.controller.config.module_c is False
-    app.page.knobs.module_c.value = True
-    app.page.knobs.sliders["tau"].value = old
+    assert controller.config.module_c is False
 
 
 @pytest.mark.slow
 def test_rerun_reproduces_the_same_trajectory(app):
-    if app.needs_warm_up():
-        assert app.warm_up(2) >= 0
+    assert app.warm_up(2) == 2  # the stand-in solves these two warm-up states (49, 48) of task 0
     app.choose(init_state=1)
     first = app.run_to_end()
     path = app.view.history.path()
+    first_file = app.stack.recorder.path
     app.rerun()
     assert app.view.scene.previous.visible  # the old path stays on screen for comparison
     second = app.run_to_end()
     np.testing.assert_array_equal(app.view.history.path(), path)
     assert (first.outcome, first.steps) == (second.outcome, second.steps)
-    # a changed setting can change the run; the recording of each episode is on disk
-    assert app.recorder.path is None or app.recorder.path.exists()
+    # each episode has its own recording on disk, and the page names the latest
+    assert first_file.exists() and app.stack.recorder.path.exists() and first_file != app.stack.recorder.path
+    assert app.stack.recorder.path.name in app.view.page.recording.text.content
 
 
 def test_memory_warm_up_is_saved_cleared_and_reloaded(app):
-    from sct_core.controller import task_key
     from sct_core.memory import ExperienceMemory
-    from sct_core.runner import find_task
 
-    key = task_key(find_task(app.env, app.choice.task_id))
-    if app.needs_warm_up():
-        app.warm_up(2)
+    key = app.stack.task(app.choice.task_id).key
+    assert app.needs_warm_up() and not app.memory_path.exists()
+    assert app.warm_up(2) == 2
     saved = ExperienceMemory.load(app.memory_path)  # the warm-up wrote the file
-    assert saved.num_images(key) == app.memory.num_images(key) > 0
-    assert f"`{key}`" in app.page.memory.summary.content
-    app.page.memory.buttons.value = "Clear"  # the button, through the worker
+    assert saved.num_images(key) == app.memory.num_images(key) == 2
+    summary = app.view.page.memory.summary
+    assert f"`{key}`" in summary.content
+    app.view.page.memory.buttons.value = "Clear"  # the button, through the worker
     app.wait_idle()
-    assert app.memory.num_images(key) == 0 and app.controller.memory is app.memory
-    assert "0 success images" in app.page.memory.summary.content
+    assert app.memory.num_images(key) == 0 and app.stack.controller.memory is app.memory
+    assert "0 success images" in summary.content
     app.reload_memory()
     assert app.memory.num_images(key) == saved.num_images(key)
 
 
+def test_a_warm_up_without_successes_writes_no_memory_file(tmp_path):
+    from app.main import AppConfig, serve
+    from sct_core.stack import RunSpec
+
+    run = RunSpec(memory=tmp_path / "memory.npz", record="none", max_steps=5)  # too short to succeed
+    with serve(AppConfig(run=run, port=0)) as (app, _):
+        assert app.warm_up(2) == 0
+        assert not app.memory_path.exists()
+        assert "0/2 bare episodes succeeded" in app.view.page.memory.summary.content
+
+
 def test_choosing_another_suite_and_task_rebuilds_what_depends_on_it(app):
-    model = app.env.model
-    app.page.episode.suite.value = "object"  # the dropdown, through the worker
+    page = app.view.page
+    model = app.stack.env.model
+    page.episode.suite.value = "object"  # the dropdown, through the worker
     app.wait_idle()
-    assert app.choice.suite == "object" and app.env.suite == "object"
-    assert app.view.scene._model is app.env.model is not model
-    assert len(app.page.episode.task.options) == len(app.env.tasks())
-    assert app.episode.task.suite == "object" and app.page.gauges.step.value == 0
-    last = app.page.episode.task.options[-1]
-    app.page.episode.task.value = last
+    assert app.choice.suite == "object" and app.stack.spec.suite == "object"
+    assert app.view.scene._model is app.episode.env.model is not model
+    assert len(page.episode.task.options) == len(app.stack.tasks())
+    assert app.episode.task.suite == "object" and page.gauges.step.value == 0
+    last = page.episode.task.options[-1]
+    page.episode.task.value = last
     app.wait_idle()
     assert app.choice.task_id == int(last.split(":")[0])
-    app.choose(suite="spatial", task_id=0)
-    assert app.env.suite == "spatial"
 
 
 def test_app_config_rejects_bad_flags_with_a_clear_message():
     from app.main import AppConfig
+    from sct_core.stack import RunSpec
 
-    with pytest.raises(ValueError, match="suite must be one of spatial, object, goal, long"):
-        AppConfig(suite="libero_spatial")
-    with pytest.raises(ValueError, match="--policy remote needs --url"):
-        AppConfig(policy="remote")
-    with pytest.raises(ValueError, match="--policy openvla needs --checkpoint"):
-        AppConfig(policy="openvla")
+    with pytest.raises(ValueError, match="unknown suite 'libero_spatial' for --env embedded"):
+        AppConfig(run=RunSpec(suite="libero_spatial"))
+    with pytest.raises(ValueError, match="--suite all is for eval and sweep"):
+        AppConfig(run=RunSpec(suite="all"))
+    with pytest.raises(ValueError, match="--modules ablation is for eval"):
+        AppConfig(run=RunSpec(modules="ablation"))
     with pytest.raises(ValueError, match="port must be in"):
         AppConfig(port=70000)
     with pytest.raises(ValueError, match="scene_hz must be > 0"):
         AppConfig(scene_hz=0)
 
 
-def test_learn_online_adds_a_successful_episode_to_the_saved_memory(app):
-    import dataclasses
-
-    from sct_core.controller import task_key
+def test_learn_online_adds_a_successful_episode_to_the_saved_memory(tmp_path):
+    from app.main import AppConfig, serve
     from sct_core.memory import ExperienceMemory
-    from sct_core.policies.factory import make_policy
-    from sct_core.runner import find_task
+    from sct_core.stack import PolicySpec, RunSpec
 
-    key = task_key(find_task(app.env, app.choice.task_id))
-    policy, options, config = app.policy, app.options, app.config
     # the clean expert without SCT succeeds reliably (an SCT stop could end it early)
-    app.policy = make_policy("scripted", app.env.action_spec, preset="expert")
-    app.options = dataclasses.replace(options, learn_online=True)
-    app.set_param("module_ab", False)
-    app.set_param("module_c", False)
-    try:
-        before = app.memory.num_images(key)
-        app.choose(init_state=2)
+    run = RunSpec(
+        memory=tmp_path / "memory.npz", record="none", modules="none", policy=PolicySpec(preset="expert")
+    )
+    with serve(AppConfig(run=run, port=0, learn_online=True, init_state=2)) as (app, _):
+        key = app.stack.task(0).key
         result = app.run_to_end()
         assert result.outcome == "success"
-        assert app.memory.num_images(key) == before + 1
-        assert ExperienceMemory.load(app.memory_path).num_images(key) == before + 1
-        assert "learned from this success" in app.page.memory.summary.content
-    finally:
-        app.policy, app.options, app.config = policy, options, config
+        assert app.memory.num_images(key) == 1
+        assert ExperienceMemory.load(app.memory_path).num_images(key) == 1
+        assert "learned from this success" in app.view.page.memory.summary.content
 
 
 def test_record_codec_reaches_the_recorder(tmp_path):
-    from app.wiring import build_recorder
+    from sct_core.stack import RunSpec, build_recorder
 
-    assert build_recorder("none", tmp_path) is None
-    assert build_recorder("all", tmp_path).config.image_codec == "av1"
-    recorder = build_recorder("failures", tmp_path, "jpeg")
+    assert build_recorder(RunSpec(record="none")) is None
+    assert build_recorder(RunSpec(record_dir=tmp_path)).config.image_codec == "av1"
+    recorder = build_recorder(RunSpec(record="failures", record_dir=tmp_path, record_codec="jpeg"))
     assert recorder.config.image_codec == "jpeg" and recorder.config.mode == "failures"
-    with pytest.raises(ValueError, match="image_codec"):
-        build_recorder("all", tmp_path, "png")

@@ -23,7 +23,7 @@ from sct_core.config import (
     replace_path,
     with_modules,
 )
-from sct_core.controller import SCTController, task_key
+from sct_core.controller import SCTController
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec
 from sct_core.envs.rendering import close_renderer
 from sct_core.features import ImageFeatures, PolicyFeatures
@@ -112,7 +112,7 @@ def filled_memory(scene: TinyScene, n: int = 20) -> ExperienceMemory:
     obs = scene.reset()
     feats = ImageFeatures(size=8)
     for t in range(n):
-        mem.add(task_key(TASK), feats(obs), np.array([0, 1.0, 0, 0, 0, 0, -1.0]))
+        mem.add(TASK.key, feats(obs), np.array([0, 1.0, 0, 0, 0, 0, -1.0]))
         obs = scene.step(straight_action(t))
     return mem
 
@@ -156,8 +156,10 @@ def test_once_evaluates_once_sliding_every_step(scene):
     sliding, _ = rollout(
         make_controller(quality_threshold=0.0, module_c=False, reevaluate="sliding"), scene, wobbly_action, 16
     )
-    once_scores = {id(d.scores) for _, d in once[7:]}
-    assert len(once_scores) == 1  # the same scores object is reported after the single evaluation
+    # both score the same first window; after it, "once" keeps reporting that evaluation while the
+    # path (and so the sliding window's score) keeps changing
+    assert once[7][1].scores == sliding[7][1].scores
+    assert all(d.scores == once[7][1].scores for _, d in once[8:])
     sliding_q = [d.scores.quality for _, d in sliding[7:]]
     assert len(set(sliding_q)) > 1
 
@@ -217,7 +219,7 @@ def test_termination_stops_on_a_remembered_success_view(scene):
     # remember the view after 10 straight steps as a "success"; the same rollout must stop there
     _, success_obs = rollout(make_controller(module_ab=False, module_c=False), scene, straight_action, 10)
     mem = ExperienceMemory()
-    mem.add_images(task_key(TASK), success_obs.images["agentview"])
+    mem.add_images(TASK.key, success_obs.images["agentview"])
     # tau = 1 never stops (S <= 1): it gives the score curve the stop rule is checked against
     curve, _ = rollout(make_controller(mem, module_ab=False, tau=1.0), scene, straight_action, 12)
     assert [d.termination is None for _, d in curve[:3]] == [True] * 3  # min_steps_before_stop = 3
@@ -281,7 +283,7 @@ def test_bad_policy_action_is_a_clear_error(scene):
 
 def test_memory_with_other_features_is_a_clear_error(scene):
     mem = ExperienceMemory()
-    mem.add(task_key(TASK), np.ones(5), np.zeros(7))
+    mem.add(TASK.key, np.ones(5), np.zeros(7))
     ctrl = make_controller(mem, quality_threshold=1.0, module_c=False)
     with pytest.raises(ValueError, match="dim 5"):
         rollout(ctrl, scene, wobbly_action, 10)
@@ -364,26 +366,29 @@ def test_every_slider_position_is_a_valid_config(name, frac):
     assert get_path(cfg, t.path) == pytest.approx(value)
 
 
-def test_detector_kept_across_episodes_until_the_success_images_change(scene, monkeypatch):
+def test_termination_follows_the_memory_across_episodes_and_snapshots(scene):
+    """Episodes on one controller see the task's success images as they are at the time: the
+    same images (or an equal copy, as an eval worker receives each round) give the same match, one
+    more image gives two matches, none gives no match (no stale detector)."""
+    import pickle
+
     _, success_obs = rollout(make_controller(module_ab=False, module_c=False), scene, straight_action, 10)
     mem = ExperienceMemory()
-    mem.add_images(task_key(TASK), success_obs.images["agentview"])
+    mem.add_images(TASK.key, success_obs.images["agentview"])
     ctrl = make_controller(mem, module_ab=False, tau=1.0)
-    builds = []
-    extend = type(ctrl._detector).extend
-    monkeypatch.setattr(type(ctrl._detector), "extend", lambda self, *a: (builds.append(1), extend(self, *a)))
 
-    def episode():
-        obs = scene.reset()
-        ctrl.reset(TASK, obs)
-        rng = np.random.default_rng(0)
-        for t in range(6):
-            obs = scene.step(ctrl.step(obs, straight_action(t), rng).final_action)
-        return ctrl._success_detector().top_k(success_obs.images["agentview"], task_key(TASK), 5)
+    def last_termination():
+        decisions, _ = rollout(ctrl, scene, straight_action, 6)
+        return decisions[-1][1].termination
 
-    assert len(episode()) == 1 and len(builds) == 1
-    assert len(episode()) == 1 and len(builds) == 1  # same images: the detector is reused
-    mem.add_images(task_key(TASK), success_obs.images["agentview"])
-    assert len(episode()) == 2 and len(builds) == 2  # one more image: rebuilt, and it sees both
-    mem.clear(task_key(TASK))
-    assert episode() == [] and len(builds) == 2  # nothing to extend with, but no stale matches
+    first = last_termination()
+    assert len(first.top) == 1 and first.best_index == 0
+    assert last_termination().top == first.top
+    ctrl.set_memory(pickle.loads(pickle.dumps(mem)))  # an equal memory in new arrays
+    assert last_termination().top == first.top
+    mem.add_images(TASK.key, success_obs.images["agentview"])
+    ctrl.set_memory(mem)
+    assert len(last_termination().top) == 2
+    mem.clear(TASK.key)
+    gone = last_termination()
+    assert gone.top == () and gone.best_index == -1 and np.isnan(gone.best_score)

@@ -151,8 +151,9 @@ def test_cli_errors_name_the_argument(tmp_path, capsys):
     with pytest.raises(SystemExit):
         eval_main(["--episodes-per-task", "0", "--out", str(tmp_path)])
     assert "--episodes-per-task must be >= 1, got 0" in capsys.readouterr().err
-    assert eval_main(["--suite", "kitchen", "--out", str(tmp_path), "--record", "none"]) == 2
-    assert "kitchen" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        eval_main(["--suite", "kitchen", "--out", str(tmp_path), "--record", "none"])
+    assert exit_.value.code == 2 and "unknown suite 'kitchen' for --env embedded" in capsys.readouterr().err
     assert eval_main([*SMALL, "--episodes-per-task", "50", "--out", str(tmp_path)]) == 2
     assert "exceeds the 50 initial states" in capsys.readouterr().err
     assert sweep_main(["--param", "alfa", "--values", "1", "--out", str(tmp_path)]) == 2

@@ -22,7 +22,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sct_core import cli
-from sct_core.envs.base import ActionSpec, TaskSpec
+from sct_core.envs.base import ActionSpec, SceneInfo, TaskSpec
 from sct_core.envs.rendering import close_renderer
 from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
 from sct_core.recording import entities as E
@@ -70,7 +70,7 @@ CAMERAS = ("front",)
 
 
 class InlineEnv:
-    """The part of the `Env` protocol the recorder reads, over a real MuJoCo model."""
+    """A real MuJoCo model, rendered by hand; it describes its scene as an env does."""
 
     suite = "unit"
     camera_names = CAMERAS
@@ -85,13 +85,17 @@ class InlineEnv:
         self.renderer.update_scene(self.data, camera="front")
         return self.renderer.render().copy()
 
+    def scene_info(self) -> SceneInfo:
+        return SceneInfo(self.model, self.camera_names, self.action_spec.control_dt)
+
 
 TASK = TaskSpec("unit", 2, "lift_cube", "lift the red cube", 300, 5)
 
 
-def make_meta(episode_id: str = "ep-unit") -> EpisodeMeta:
+def make_meta(episode_id: str = "ep-unit", env: InlineEnv | None = None) -> EpisodeMeta:
+    scene = None if env is None else env.scene_info()
     return EpisodeMeta(
-        episode_id, "inline", "unit", TASK, 3, 11, "first-success", "all", {"k": 4, "tau": 0.9}
+        episode_id, "inline", "unit", TASK, 3, 11, "first-success", "all", {"k": 4, "tau": 0.9}, scene=scene
     )
 
 
@@ -193,7 +197,7 @@ def records(env) -> list[StepRecord]:
 def record_episode(env, records, directory, outcome="failure", end=True, **cfg) -> EpisodeRecorder:
     recorder = EpisodeRecorder(RecorderConfig(directory=directory, **cfg))
     episode_id = records[0].episode_id if records else "ep-unit"
-    recorder.on_episode_start(make_meta(episode_id), env)
+    recorder.on_episode_start(make_meta(episode_id, env=env))
     for r in records:
         recorder.on_step(r)
     if end:
@@ -441,39 +445,22 @@ def test_runner_episodes_on_the_tabletop_match_the_file(tmp_path):
     """Two real episodes on the embedded benchmark, scripted policy, SCT controller, recorder as
     observer: an expert success (it fills the memory), then a noisy episode that the memory lets
     the controller perturb and stop. Each file read back equals the runner's step records."""
-    from sct_core.config import SCTConfig
-    from sct_core.controller import SCTController
-    from sct_core.envs.tabletop import TabletopEnv
-    from sct_core.features import features_for
     from sct_core.memory import ExperienceMemory
-    from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
-    from sct_core.runner import Episode
+    from sct_core.stack import PolicySpec, RunSpec, build_recorder, build_stack
 
-    env = TabletopEnv("spatial", image_size=96)
-    recorder = EpisodeRecorder(directory=tmp_path)
-    cfg, memory = SCTConfig(), ExperienceMemory()
-    try:
-        files = []
+    memory = ExperienceMemory()
+    files = []
+    spec = RunSpec(image_size=96, cameras=("agentview", "wrist"), record_dir=tmp_path)
+    recorder = build_recorder(spec)  # one recorder for both episodes: its scene logger is reused
+    with build_stack(spec.replace(record="none"), memory=memory) as first:
         for preset, init_state, max_steps in (("expert", 0, None), ("default", 1, 60)):
-            policy = ScriptedPolicy(env.action_spec, getattr(ScriptedPolicyConfig, preset)())
-            controller = SCTController(cfg, memory, features_for(policy, cfg), env.action_spec)
-            episode = Episode(
-                env,
-                policy,
-                controller,
-                0,
-                init_state,
-                seed=init_state,
-                observers=[recorder],
-                max_steps=max_steps,
-            )
-            episode.start()
-            while not episode.done:
-                episode.step()
+            run = spec.replace(record="none", policy=PolicySpec(preset=preset), max_steps=max_steps)
+            with build_stack(run, memory=memory, env=first.env) as stack:
+                episode = stack.episode(0, init_state, seed=init_state, observers=[recorder])
+                episode.run()
             files.append((recorder.path, episode))
             memory.merge(episode.memory_delta())
-    finally:
-        env.close()
+        model = first.env.model
     for path, episode in files:
         rec = read_recording(path)
         records, result = episode.records, episode.result
@@ -490,7 +477,6 @@ def test_runner_episodes_on_the_tabletop_match_the_file(tmp_path):
             "self_stopped": result.self_stopped,
             "perturbed_steps": result.perturbed_steps,
         }
-        model = env.model
         moving = SceneLogger(model, E.SCENE_ROOT).moving_bodies
         assert len(moving) > 5  # arm links, fingers, objects
         for b in moving:
@@ -510,7 +496,7 @@ def test_episode_never_ended_reads_back_every_step(env, records, tmp_path):
     recorder = record_episode(env, records[:9], tmp_path, end=False, flush_every=4)
     rec = read_recording(recorder.path)  # read while the episode is still open: flushed steps
     assert rec.num_steps == 8 and rec.outcome is None and rec.meta["task"]["name"] == "lift_cube"
-    recorder.on_episode_start(make_meta("ep-next"), env)  # a new episode closes the old file
+    recorder.on_episode_start(make_meta("ep-next", env=env))  # a new episode closes the old file
     assert read_recording(recorder.path).num_steps == 0
     first = read_recording(next(p for p in tmp_path.glob("*.rrd") if p != recorder.path))
     assert first.num_steps == 9 and first.recording_id == "ep-unit"
@@ -525,7 +511,7 @@ env = t.InlineEnv()
 records = t.simulate(env, {steps})
 recorders = [t.EpisodeRecorder(directory={directory!r}, flush_every=f) for f in {flush_every}]
 for recorder in recorders:
-    recorder.on_episode_start(t.make_meta(), env)
+    recorder.on_episode_start(t.make_meta(env=env))
     print(recorder.path, flush=True)
 for r in records:
     for recorder in recorders:
@@ -634,10 +620,12 @@ def test_finished_files_have_no_chunk_manifest_unless_asked(env, records, tmp_pa
 
 
 def test_saving_without_a_manifest_is_quiet():
-    # rerun warns on every footerless save unless RUST_LOG says otherwise; importing sct_core
-    # (before rerun) sets that filter
+    # rerun warns on every footerless save unless RUST_LOG says otherwise; every entry point sets
+    # that filter (sct_core.process_env) before rerun is imported
     code = (
-        "import sct_core, rerun as rr, tempfile, os\n"
+        "from sct_core.process_env import configure_process\n"
+        "configure_process()\n"
+        "import rerun as rr, tempfile, os\n"
         "rec = rr.RecordingStream('x', recording_id='r', send_properties=False)\n"
         "rec.save(os.path.join(tempfile.mkdtemp(), 'f.rrd'), write_footer=False)\n"
         "rec.flush(); rec.disconnect()\n"
@@ -680,7 +668,7 @@ def test_bad_config_names_the_field(field, value):
 
 def test_bad_body_poses_rejected(env, records, tmp_path):
     recorder = EpisodeRecorder(directory=tmp_path)
-    recorder.on_episode_start(make_meta(), env)
+    recorder.on_episode_start(make_meta(env=env))
     bad = dataclasses.replace(records[0], body_xpos=records[0].body_xpos[:2])
     with pytest.raises(ValueError, match="body poses"):
         recorder.on_step(bad)

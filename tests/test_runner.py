@@ -9,26 +9,27 @@ import numpy as np
 import pytest
 
 from sct_core.config import SCTConfig, with_modules
-from sct_core.controller import SCTController, task_key
-from sct_core.envs.tabletop import TabletopEnv
+from sct_core.controller import SCTController
+from sct_core.envs.factory import make_env
 from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
 from sct_core.policies.factory import make_policy
 from sct_core.runner import Episode, episode_seed, run_episode, run_episode_delta
+from sct_core.stack import new_controller
 
 TASK = 0
 
 
 @pytest.fixture(scope="module")
 def env():
-    e = TabletopEnv("spatial", image_size=96, cameras=("agentview",))
+    e = make_env("embedded", "spatial", image_size=96, cameras=("agentview",))
     yield e
     e.close()
 
 
 def controller(env, policy, memory=None, modules="all", **changes) -> SCTController:
     cfg = dataclasses.replace(with_modules(SCTConfig(), modules), **changes)
-    return SCTController(cfg, memory or ExperienceMemory(), features_for(policy, cfg), env.action_spec)
+    return new_controller(cfg, memory or ExperienceMemory(), features_for(policy, cfg), env)
 
 
 def expert(env):
@@ -41,7 +42,7 @@ class Log:
     def __init__(self) -> None:
         self.calls: list[tuple] = []
 
-    def on_episode_start(self, meta, env) -> None:
+    def on_episode_start(self, meta) -> None:
         self.calls.append(("start", meta))
 
     def on_step(self, record) -> None:
@@ -93,54 +94,45 @@ def test_records_are_complete_and_ordered(env, expert_episode):
     assert ep.records[-1].sim_time > ep.records[0].sim_time > 0
 
 
-def test_bare_path_equals_executed_without_perturbation(expert_episode):
-    ep, _ = expert_episode
-    assert ep.result.perturbed_steps == 0
-    for r in ep.records:
-        np.testing.assert_array_equal(r.bare_eef_pos, r.eef_pos)
+def test_records_carry_the_scene_and_the_reset_frame(env, expert_episode):
+    ep, log = expert_episode
+    meta = log.calls[0][1]
+    assert meta.scene.model is env.model and meta.scene.camera_names == ("agentview",)
+    assert meta.scene.control_dt == env.action_spec.control_dt
+    # the reset frame is the pose before step 0: the first step's arm pose differs from it
+    assert meta.initial.body_xpos.shape == (env.model.nbody, 3)
+    assert np.linalg.norm(meta.initial.eef_pos - ep.records[0].eef_pos) > 1e-4
+    assert meta.initial.images["agentview"].shape == (96, 96, 3)
 
 
-def test_memory_delta_of_a_success(expert_episode):
-    ep, _ = expert_episode
-    delta = ep.memory_delta()
-    key = task_key(ep.task)
-    assert delta.tasks() == [key]
-    n = len(ep.records)  # the goal held first at the last step: every step is kept
-    assert delta.num_steps(key) == n and delta.num_images(key) == 1
-    np.testing.assert_array_equal(delta.success_images(key)[0], ep.records[-1].images["agentview"])
-    np.testing.assert_allclose(delta.actions(key), np.array([r.final_action for r in ep.records]), atol=1e-6)
-
-
-def test_perturbation_moves_the_bare_path_apart(env, expert_episode):
-    """With a memory and the gate forced open, perturbed steps separate the executed path from the
-    counterfactual one by exactly the accumulated displacement."""
+def test_perturbation_changes_the_executed_path_from_its_first_perturbed_step(env, expert_episode):
+    """The same episode (seed, state) with the gate forced open and a memory: identical to the run
+    without perturbation up to the first perturbed action, different after it, and every perturbed
+    action stays inside the action bounds."""
     ep, _ = expert_episode
     memory = ExperienceMemory()
     memory.merge(ep.memory_delta())
     pol = expert(env)
-    ctrl = controller(
-        env,
-        pol,
-        memory,
-        modules="ab",
-        quality_threshold=1.0,
-        perturbation=dataclasses.replace(SCTConfig().perturbation, sigma=0.2),
-    )
-    run = Episode(env, pol, ctrl, TASK, 1, seed=3, protocol="first-success", max_steps=60)
-    run.start()
-    while not run.done:
-        run.step()
-    recs = run.records
-    assert run.result.perturbed_steps > 0 and run.result.gate_activated
-    disp = np.zeros(3)
-    for r in recs:
-        if r.perturbed:
-            disp += env.action_spec.pos_scale * (r.final_action - np.clip(r.original_action, -1, 1))[:3]
-        np.testing.assert_allclose(r.eef_pos - r.bare_eef_pos, disp, atol=1e-12)
-    assert np.linalg.norm(disp) > 1e-3
-    first = next(i for i, r in enumerate(recs) if r.perturbed)
-    assert all(not r.perturbed for r in recs[:first]) and recs[first].gate_open
-    assert "gate opened" in " ".join(recs[first].events)
+    sigma = dataclasses.replace(SCTConfig().perturbation, sigma=0.2)
+
+    def run(modules: str) -> Episode:
+        ctrl = controller(env, pol, memory, modules=modules, quality_threshold=1.0, perturbation=sigma)
+        episode = Episode(env, pol, ctrl, TASK, 1, seed=3, protocol="first-success", max_steps=60)
+        episode.run()
+        return episode
+
+    perturbed, plain = run("ab"), run("none")
+    assert perturbed.result.perturbed_steps > 0 and perturbed.result.gate_activated
+    first = next(i for i, r in enumerate(perturbed.records) if r.perturbed)
+    assert perturbed.records[first].gate_open and "gate opened" in " ".join(perturbed.records[first].events)
+    for a, b in zip(perturbed.records[: first + 1], plain.records[: first + 1], strict=True):
+        np.testing.assert_array_equal(a.original_action, b.original_action)
+    path = np.array([r.eef_pos for r in perturbed.records[first:]])
+    other = np.array([r.eef_pos for r in plain.records[first : first + len(path)]])
+    n = min(len(path), len(other))
+    assert np.max(np.linalg.norm(path[:n] - other[:n], axis=1)) > 1e-3
+    for r in perturbed.records:
+        assert np.all(np.abs(r.final_action) <= 1.0)
 
 
 def test_self_stop_runs_past_the_goal_without_termination(env):

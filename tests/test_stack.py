@@ -32,10 +32,16 @@ def test_same_seed_gives_the_trajectory_recorded_before_the_refactor(suite, task
             episode = stack.episode(task, init, episode_seed(suite, task, init, 0), controller=controller)
             result = episode.run()
             key = f"{suite}_{modules}"
-            np.testing.assert_array_equal(np.stack([r.final_action for r in episode.records]), ref[f"{key}_final"])
+            np.testing.assert_array_equal(
+                np.stack([r.final_action for r in episode.records]), ref[f"{key}_final"]
+            )
             np.testing.assert_array_equal(np.stack([r.eef_pos for r in episode.records]), ref[f"{key}_eef"])
             outcome, steps, perturbed, stopped = ref[f"{key}_outcome"]
-            assert (result.outcome, result.steps, result.perturbed_steps) == (outcome, int(steps), int(perturbed))
+            assert (result.outcome, result.steps, result.perturbed_steps) == (
+                outcome,
+                int(steps),
+                int(perturbed),
+            )
             assert str(result.self_stopped) == stopped
 
 

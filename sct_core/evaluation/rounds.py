@@ -70,7 +70,7 @@ def stack_for(spec: RunSpec) -> Stack:
     return _STACKS[key]
 
 
-def _controller(job: EpisodeJob, stack: Stack, memory: ExperienceMemory) -> SCTController:
+def controller_for(job: EpisodeJob, stack: Stack, memory: ExperienceMemory) -> SCTController:
     cfg = job.spec.controller_config()
     features = (cfg.feature_camera, cfg.feature_size, cfg.feature_grayscale)  # fixed per controller
     key = (stack_key(job.spec), job.task_key, features)
@@ -91,7 +91,7 @@ def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, E
             job.task_id,
             job.init_state,
             job.seed,
-            controller=_controller(job, stack, memory),
+            controller=controller_for(job, stack, memory),
             observers=[recorder] if recorder is not None else [],
             protocol=job.spec.protocol,
             episode_id=job.episode_id,

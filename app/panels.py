@@ -133,7 +133,6 @@ class KnobsPanel:
                 initial_value=cast(get_path(cfg, tunable.path)),
                 hint=tunable.help,
             )
-        self._muted = False
         self.module_ab.on_update(lambda _: self._set("module_ab", bool(self.module_ab.value)))
         self.module_c.on_update(lambda _: self._set("module_c", bool(self.module_c.value)))
         for path, slider in self.sliders.items():
@@ -141,18 +140,7 @@ class KnobsPanel:
         self._controls = controls
 
     def _set(self, path: str, value: object) -> None:
-        if not self._muted:
-            self._controls.set_param(path, value)
-
-    def show(self, cfg: SCTConfig) -> None:
-        self._muted = True
-        try:
-            self.module_ab.value = cfg.module_ab
-            self.module_c.value = cfg.module_c
-            for path, slider in self.sliders.items():
-                slider.value = get_path(cfg, path)
-        finally:
-            self._muted = False
+        self._controls.set_param(path, value)
 
 
 class MemoryPanel:

@@ -16,10 +16,10 @@ pytest.importorskip("playwright")
 if not Path("/usr/bin/chromium").exists():
     pytest.skip("needs /usr/bin/chromium (apt-get install chromium)", allow_module_level=True)
 
+from headless import dismiss_notifications, open_page  # noqa: E402
 from PIL import Image  # noqa: E402
 from playwright.sync_api import expect  # noqa: E402
 
-from app.headless import dismiss_notifications, open_page  # noqa: E402
 from app.main import AppConfig, serve  # noqa: E402
 from sct_core.config import TUNABLES  # noqa: E402
 

@@ -3,11 +3,11 @@
 import mujoco
 import numpy as np
 import pytest
+from probes import grasp_lift
 
 from sct_core.envs.base import Env
 from sct_core.envs.factory import make_env
 from sct_core.envs.tabletop import SUITE_NAMES, TabletopEnv
-from sct_core.envs.tabletop.probes import grasp_lift
 from sct_core.envs.tabletop.scene import TABLE_Z
 
 

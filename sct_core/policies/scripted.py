@@ -24,7 +24,7 @@ VLA may or may not behave like this.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -87,9 +87,6 @@ class ScriptedPolicyConfig:
             confusion_a=1.0,
             confusion_b=1.6,
         )
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class ScriptedPolicy:

@@ -77,7 +77,7 @@ class TrainArgs:
     def key(self) -> dict:
         """The arguments a resumed run must share with the run it continues."""
         d = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(self).items()}
-        for k in ("epochs", "threads", "out"):
+        for k in ("threads", "out"):
             d.pop(k)
         return d
 

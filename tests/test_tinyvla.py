@@ -260,3 +260,40 @@ def test_shipped_checkpoint_runs_a_real_episode():
         result = stack.episode(0, 0, seed=0).run()
     assert result.outcome in ("success", "failure"), result
     assert result.steps > 0
+
+
+# --- saliency ---------------------------------------------------------------------------------------
+def test_saliency_maps_per_camera_in_unit_range(ckpt):
+    from sct_core.policies.saliency import action_saliency, overlay
+
+    obs, task = _env_obs()
+    policy = OpenVLAPolicy(ckpt)
+    for method in ("gradient_x_input", "integrated_gradients"):
+        maps = action_saliency(policy, obs, action_dim=2, method=method, steps=4)
+        assert set(maps) == {"agentview", "wrist"}
+        for m in maps.values():
+            assert m.shape == (SIZE, SIZE) and m.min() >= 0 and m.max() == pytest.approx(1.0)
+    drawn = overlay(obs.images["agentview"], maps["agentview"])
+    assert drawn.shape == obs.images["agentview"].shape and drawn.dtype == np.uint8
+    with pytest.raises(ValueError, match="action_dim"):
+        action_saliency(policy, obs, action_dim=7)
+
+
+def test_integrated_gradients_are_complete(ckpt):
+    """IG's completeness axiom: attributions sum to E(x) - E(grey baseline)."""
+    import torch
+
+    from sct_core.policies.saliency import _expected_action, attribute
+
+    obs, task = _env_obs()
+    policy = OpenVLAPolicy(ckpt)
+    attribution, _ = attribute(policy, obs, action_dim=0, method="integrated_gradients", steps=64)
+    image, wrist, proprio = policy.observation_inputs(obs)
+    inputs = policy.model_inputs(image, task.instruction, wrist, proprio)
+    with torch.no_grad():
+        x = inputs["pixel_values"]
+        gap = float(
+            _expected_action(policy.model, inputs, x, 0) - _expected_action(policy.model, inputs, 0 * x, 0)
+        )
+    assert abs(gap) > 1e-4  # the smoke model's action does depend on the image
+    assert float(attribution.sum()) == pytest.approx(gap, rel=0.05, abs=1e-3)

@@ -144,9 +144,7 @@ class OpenVLAPolicy:
 
     def act(self, obs: Observation) -> np.ndarray:
         if not self._queue:
-            image = self._preprocess(obs)
-            wrist = self._preprocess(obs, self.config.wrist_camera) if self.num_images > 1 else None
-            proprio = np.r_[obs.eef_pos, obs.eef_quat, obs.gripper] if self.use_proprio else None
+            image, wrist, proprio = self.observation_inputs(obs)
             self._patches = None
             chunk = self.predict_chunk(image, obs.instruction, wrist_image=wrist, proprio=proprio)
             if self._patches is not None:
@@ -194,26 +192,43 @@ class OpenVLAPolicy:
         import torch
 
         key = self.unnorm_key if unnorm_key is None else resolve_unnorm_key(self.norm_stats, unnorm_key)
-        tokens = self.tokenizer(openvla_prompt(instruction), return_tensors="pt")
-        pixel_values = self._pixel_values(check_image(image))
-        extra = {}
-        if wrist_image is not None:
-            wrist = self._pixel_values(check_image(wrist_image, "wrist_image"))
-            pixel_values = torch.cat([pixel_values, wrist], dim=1)  # OFT: images stacked on channels
-        if proprio is not None:
-            extra["proprio"] = torch.as_tensor(np.asarray(proprio, np.float32))[None].to(self.device)
+        inputs = self.model_inputs(image, instruction, wrist_image, proprio)
         with torch.inference_mode():
-            raw = self.model.predict_action(
-                input_ids=tokens["input_ids"].to(self.device),
-                attention_mask=tokens["attention_mask"].to(self.device),
-                pixel_values=pixel_values,
-                unnorm_key=key,
-                do_sample=False,
-                **extra,
-            )
+            raw = self.model.predict_action(**inputs, unnorm_key=key, do_sample=False)
         raw = np.asarray(raw, dtype=np.float64)
         chunk = raw if raw.ndim == 2 else raw[None]
         return np.stack([check_action(a, "predict_action output") for a in chunk])
+
+    def observation_inputs(self, obs: Observation) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """(image, wrist image or None, proprio or None) of `obs`, preprocessed as the model wants."""
+        wrist = self._preprocess(obs, self.config.wrist_camera) if self.num_images > 1 else None
+        proprio = np.r_[obs.eef_pos, obs.eef_quat, obs.gripper] if self.use_proprio else None
+        return self._preprocess(obs), wrist, proprio
+
+    def model_inputs(
+        self,
+        image: np.ndarray,
+        instruction: str,
+        wrist_image: np.ndarray | None = None,
+        proprio: np.ndarray | None = None,
+    ) -> dict:
+        """The tensors `predict_action` takes (besides unnorm_key): input_ids, attention_mask,
+        pixel_values (a wrist image stacked on the channels, as OFT) and proprio when given."""
+        import torch
+
+        tokens = self.tokenizer(openvla_prompt(instruction), return_tensors="pt")
+        pixel_values = self._pixel_values(check_image(image))
+        if wrist_image is not None:
+            wrist = self._pixel_values(check_image(wrist_image, "wrist_image"))
+            pixel_values = torch.cat([pixel_values, wrist], dim=1)
+        inputs = {
+            "input_ids": tokens["input_ids"].to(self.device),
+            "attention_mask": tokens["attention_mask"].to(self.device),
+            "pixel_values": pixel_values,
+        }
+        if proprio is not None:
+            inputs["proprio"] = torch.as_tensor(np.asarray(proprio, np.float32))[None].to(self.device)
+        return inputs
 
     # --- helpers ------------------------------------------------------------------------------
     def _pixel_values(self, image: np.ndarray):

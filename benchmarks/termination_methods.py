@@ -5,7 +5,9 @@ and both combined. Reads what `benchmarks/termination_study_collect.py` wrote.
     .venv/bin/python benchmarks/termination_methods.py --dir results/termination-study
 
 Per method and suite: the AUROC of the score as a per-step detector of "the goal holds in this
-frame" (95 % interval: bootstrap over episodes); then, with the threshold chosen on the "select"
+frame", and the onset AUROC (the first 10 goal-holding steps of an episode against all its steps
+before the goal first held: the decision a stop has to get right), 95 % intervals by bootstrap
+over episodes; then, with the threshold chosen on the "select"
 half of the episodes (`sct_core.evaluation.tune.select_half`), the held-out half's early-stop
 rate and implied self-stop success (95 % Wilson intervals):
 
@@ -14,7 +16,9 @@ rate and implied self-stop success (95 % Wilson intervals):
 - as `vla-sct tune` recommends: early stops <= 5 % on the select half, highest implied success.
 
 The stop rule is `vla-sct tune`'s: first step t >= min_steps_before_stop whose score (of the
-frame after step t-1) exceeds the threshold.
+frame after step t-1) exceeds the threshold. A last table keeps the paper's score and changes the
+rule to "S_max > tau for k consecutive steps" (`termination_methods.persistent`), tau chosen per k
+on the select half, reported on the held-out half.
 """
 
 from __future__ import annotations
@@ -34,7 +38,13 @@ from sct_core.config import SCTConfig  # noqa: E402
 from sct_core.evaluation.tables import wilson_interval  # noqa: E402
 from sct_core.evaluation.traces import load_traces  # noqa: E402
 from sct_core.evaluation.tune import StopData, auroc, recommend_stop, select_half, stop_outcome  # noqa: E402
-from sct_core.termination_methods import ContrastiveScore, MaskedScore, PearsonScore, change_mask  # noqa: E402
+from sct_core.termination_methods import (  # noqa: E402
+    ContrastiveScore,
+    MaskedScore,
+    PearsonScore,
+    change_mask,
+    persistent,
+)
 
 METHODS = ("pearson (paper)", "contrastive", "masked", "masked contrastive")
 
@@ -50,6 +60,8 @@ class Args:
     recall: float = 0.5
     """share of the select half's goal-holding steps the equal-recall threshold passes"""
     bootstrap: int = 300
+    persist: tuple[int, ...] = (1, 2, 3, 5, 8)
+    """k of the stop rule "S_max > tau for k consecutive steps" (1: the paper's)"""
 
 
 def _scorers(z: dict, task: int, args: Args) -> dict:
@@ -114,11 +126,22 @@ def _step_auroc(data: StopData, s: np.ndarray) -> float:
     return auroc(s[ok], data.goal_now[ok])
 
 
-def _bootstrap(data: StopData, s: np.ndarray, n: int, rng) -> tuple[float, float]:
+def _onset_auroc(data: StopData, s: np.ndarray, window: int = 10) -> float:
+    """AUROC of "goal just reached" (the first `window` goal-holding steps of each episode)
+    against every step before the goal first held: the decision a stop has to make."""
+    t = np.arange(s.shape[1])
+    first = np.where(data.goal_now.any(axis=1), data.goal_now.argmax(axis=1), s.shape[1])[:, None]
+    pos = data.goal_now & (t < first + window)
+    neg = t < first
+    ok = np.isfinite(s) & (pos | neg)
+    return auroc(s[ok], pos[ok])
+
+
+def _bootstrap(data: StopData, s: np.ndarray, n: int, rng, stat=_step_auroc) -> tuple[float, float]:
     vals = []
     for _ in range(n):
         idx = rng.integers(0, data.num_episodes, data.num_episodes)
-        a = _step_auroc(data.subset(idx), s[idx])
+        a = stat(data.subset(idx), s[idx])
         if np.isfinite(a):
             vals.append(a)
     return (float(np.percentile(vals, 2.5)), float(np.percentile(vals, 97.5))) if vals else (np.nan, np.nan)
@@ -168,9 +191,9 @@ def main() -> None:
     pooled: dict[str, list] = {m: [] for m in METHODS}
     datas = []
     lines = [
-        "| suite | method | step AUROC [95% CI] | early stops % (equal recall) | success % (equal recall) | "
-        "early stops % (tune, <= 5 % on select) | success % (tune) |",
-        "|---|---|---|---|---|---|---|",
+        "| suite | method | step AUROC [95% CI] | onset AUROC [95% CI] | early stops % (equal recall) | "
+        "success % (equal recall) | early stops % (tune, <= 5 % on select) | success % (tune) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for path in sorted(args.dir.glob("*.npz")):
         data, scores, drift = method_stopdata(path, args)
@@ -189,13 +212,46 @@ def main() -> None:
             s = np.concatenate([_pad(x, width) for x in pooled[m]])
             lines.append(_row("all", m, all_data, s, args, rng))
     print("\n".join(lines))
+    print()
+    print(_persistence_table(all_data if len(datas) > 1 else datas[0], args))
+
+
+def _persistence_table(data: StopData, args: Args) -> str:
+    """The paper's S_max under the rule "S_max > tau for k consecutive steps": per k, tau chosen
+    on the select half (early stops <= limit, then highest implied success), reported held out."""
+    sel = select_half(data.episode_ids)
+    taus = [float(t) for t in np.round(np.arange(0.90, 1.0 + 1e-9, 0.0025), 4)]
+    lines = [
+        "| k (consecutive steps) | tau (chosen on select) | early stops % (report) | implied success % "
+        "(report) | mean steps saved (report) |",
+        "|---|---|---|---|---|",
+    ]
+    rep = data.subset(~sel)
+    no_stop = stop_outcome(rep, 1.0, 0)
+    for k in args.persist:
+        s = persistent(data.s_max, k)
+        d_sel = _with(data.subset(sel), s[sel])
+        pick = recommend_stop([stop_outcome(d_sel, t, 0) for t in taus], args.max_early_stop)
+        if pick is None:
+            lines.append(f"| {k} | - | - | - | - |")
+            continue
+        o = stop_outcome(_with(rep, s[~sel]), pick.value, 0)
+        lines.append(
+            f"| {k} | {pick.value:g} | {_rate(int(o.early.sum()), o.n)} | "
+            f"{_rate(int(o.success.sum()), o.n)} | {o.mean_saved():.1f} |"
+        )
+    k_ = int(no_stop.success.sum())
+    lines.append(f"| never stop | - | 0 | {_rate(k_, no_stop.n)} | 0.0 |")
+    return "\n".join(lines)
 
 
 def _row(suite: str, m: str, data: StopData, s: np.ndarray, args: Args, rng) -> str:
-    a = _step_auroc(data, s)
-    lo, hi = _bootstrap(data, s, args.bootstrap, rng)
+    aucs = []
+    for stat in (_step_auroc, _onset_auroc):
+        lo, hi = _bootstrap(data, s, args.bootstrap, rng, stat)
+        aucs.append(f"{stat(data, s):.3f} [{lo:.3f}, {hi:.3f}]")
     cells = _held_out(data, s, args)
-    return f"| {suite} | {m} | {a:.3f} [{lo:.3f}, {hi:.3f}] | " + " | ".join(cells) + " |"
+    return f"| {suite} | {m} | " + " | ".join(aucs + list(cells)) + " |"
 
 
 def _pad(x: np.ndarray, width: int, fill=np.nan) -> np.ndarray:

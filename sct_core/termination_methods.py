@@ -13,6 +13,9 @@ frame one step before the goal holds scores as high as a success frame. Two atta
 
 All work on preprocessed image vectors (`sct_core.termination.Preprocess`) and score many
 frames at once: (M, n) frames -> (M,) scores.
+
+A third attack changes the stop rule, not the score: `persistent` asks S_max > tau for k
+consecutive steps, so the one near-success frame that scores like success no longer stops.
 """
 
 from __future__ import annotations
@@ -86,3 +89,18 @@ class MaskedScore:
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
         return best_similarity(standardize_rows(frames, self.mask), self.positives)
+
+
+def persistent(s_max: np.ndarray, k: int) -> np.ndarray:
+    """(E, T) the lowest S over the last k steps (t-k+1 .. t) of each row of s_max (E, T); NaN
+    where the window reaches before step 0 or holds a NaN. `persistent(s, k) > tau` is the stop
+    rule "S_max > tau for k consecutive steps" (k = 1: the paper's rule)."""
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    s = np.asarray(s_max, dtype=np.float64)
+    out = s.copy()
+    for j in range(1, k):
+        shifted = np.full_like(s, np.nan)
+        shifted[:, j:] = s[:, :-j]
+        out = np.minimum(out, shifted)  # NaN propagates: an unscored step breaks the run
+    return out

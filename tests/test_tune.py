@@ -388,3 +388,15 @@ def test_quality_report_on_synthetic_traces(tmp_path):
             or f"| {v:g} * | {100 * (qmins < v).mean():.1f} |" in text
         )
     assert (tmp_path / "tune-quality_threshold" / "tune-quality_threshold.png").stat().st_size > 0
+
+
+@given(s=s_matrix, k=st.integers(1, 6), tau=st.floats(0, 1))
+def test_persistent_rule_is_k_consecutive_steps_above_tau(s, k, tau):
+    from sct_core.termination_methods import persistent
+
+    stop = stop_steps(persistent(s, k), tau, 0)
+    for e in range(s.shape[0]):
+        above = [bool(v > tau) for v in s[e]]  # NaN is never above
+        runs = [t for t in range(k - 1, len(above)) if all(above[t - k + 1 : t + 1])]
+        assert stop[e] == (runs[0] if runs else -1)
+    np.testing.assert_array_equal(persistent(s, 1), s)

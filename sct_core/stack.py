@@ -26,61 +26,14 @@ from sct_core.envs.factory import canonical_suite, make_env, suites_for
 from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
 from sct_core.policies.base import FeatureExtractor, Policy
+from sct_core.policies.spec import PolicySpec
 from sct_core.records import PROTOCOLS, RECORD_MODES
 from sct_core.runner import Episode, find_task
 
-POLICIES = ("scripted", "tinyvla", "openvla", "remote")
 ALL = "all"  # --suite all: every suite of the env
 ABLATION = "ablation"  # --modules ablation: the four rows of paper Table 2
 # Policies that read the wrist camera as well as agentview (rendered only when someone needs it).
 _WRIST_POLICIES = ("tinyvla",)
-
-
-@dataclass(frozen=True)
-class PolicySpec:
-    """Which policy acts, and its options (`--policy`, `--url`, `--checkpoint`, ...)."""
-
-    name: Annotated[Literal["scripted", "tinyvla", "openvla", "remote"], tyro.conf.arg(name="policy")] = (
-        "scripted"
-    )
-    """scripted: the privileged stand-in; tinyvla: the small learned VLA in models/ (or --checkpoint);
-    openvla: a local OpenVLA(-shaped) checkpoint; remote: a server speaking OpenVLA's POST /act."""
-    url: str | None = None
-    """Server URL for --policy remote (e.g. http://127.0.0.1:8000)."""
-    checkpoint: Path | None = None
-    """Checkpoint folder for --policy openvla (required) or tinyvla (default: models/tinyvla-<suite>)."""
-    unnorm_key: str | None = None
-    """Action un-normalisation key (e.g. libero_spatial) for openvla / tinyvla / remote."""
-    center_crop: bool = False
-    """OpenVLA's 0.9-area centre crop (LIBERO fine-tunes were trained with crop augmentation)."""
-    preset: Literal["default", "expert"] = "default"
-    """--policy scripted: the stand-in's preset (default: seeded grasp errors; expert: none)."""
-    policy_args: tuple[str, ...] = ()
-    """Further policy options as name=value (e.g. timeout_s=10 for remote, device=cpu for openvla)."""
-
-    def __post_init__(self) -> None:
-        if self.name not in POLICIES:
-            raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {self.name!r}")
-        if self.name == "remote" and not self.url:
-            raise ValueError("--policy remote needs --url (the OpenVLA-protocol server)")
-        if self.name == "openvla" and self.checkpoint is None:
-            raise ValueError("--policy openvla needs --checkpoint (a local OpenVLA checkpoint folder)")
-        for arg in self.policy_args:
-            if "=" not in arg:
-                raise ValueError(f"--policy-args entries must be name=value, got {arg!r}")
-
-    def kwargs(self, suite: str) -> dict:
-        """Arguments for `make_policy`: only what is set, so a stray flag is an error there."""
-        kw: dict = {"url": self.url, "unnorm_key": self.unnorm_key}
-        kw["checkpoint_dir"] = None if self.checkpoint is None else str(self.checkpoint)
-        if self.center_crop:
-            kw["center_crop"] = True
-        if self.preset != "default":
-            kw["preset"] = self.preset
-        if self.name == "tinyvla":
-            kw["suite"] = suite
-        kw.update(arg.split("=", 1) for arg in self.policy_args)
-        return kw
 
 
 @dataclass(frozen=True)

@@ -310,10 +310,14 @@ def test_factory_coerces_command_line_strings():
 
 # --- the CLI ----------------------------------------------------------------------------------------
 def test_serve_config_validation():
+    from sct_core.policies.spec import PolicySpec
+
     with pytest.raises(ValueError, match="needs --checkpoint"):
-        ServeConfig(policy="openvla")
+        ServeConfig(policy=PolicySpec(name="openvla"))
+    with pytest.raises(ValueError, match="serves a local policy"):
+        ServeConfig(policy=PolicySpec(name="remote", url="http://127.0.0.1:1"))
     with pytest.raises(ValueError, match="port"):
-        ServeConfig(policy="scripted", port=70000)
+        ServeConfig(port=70000)
     with pytest.raises(SystemExit):
         main(["--policy", "gpt"], prog="vla-sct serve-policy")
 

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from sct_core.envs.factory import canonical_suite, make_env, suites_for
+from sct_core.policies.spec import PolicySpec
 from sct_core.runner import episode_seed
-from sct_core.stack import PolicySpec, RunSpec, build_stack
+from sct_core.stack import RunSpec, build_stack
 from sct_core.warmup import run_warmup, warmup_states
 
 GOLDEN = Path(__file__).parent / "data" / "golden_episodes.npz"
@@ -116,3 +117,33 @@ def test_app_eval_and_sweep_share_the_run_flags():
         assert run_flags <= got, (cmd, sorted(run_flags - got))
     shared = {f for f in flags["app"] if f.startswith("--sct.")}
     assert shared == {f for f in flags["eval"] if f.startswith("--sct.")}
+
+
+def test_eval_takes_the_app_s_remote_flags_and_matches_the_local_run(tmp_path):
+    """`vla-sct eval --policy remote --url URL` (the app's flag names) against the scripted policy
+    served over /act gives the same episodes as the scripted policy in-process."""
+    import json
+
+    from sct_core.evaluation.commands import eval_main
+    from sct_core.policies.factory import make_policy
+    from sct_core.policies.server import RunningServer, ServedStateful, build_app
+
+    common = ["--tasks", "0", "--episodes-per-task", "2", "--max-steps", "40", "--modules", "all"]
+    common += ["--record", "none"]
+    server = RunningServer(build_app(ServedStateful("scripted", lambda spec: make_policy("scripted", spec))))
+    try:
+        assert (
+            eval_main([*common, "--policy", "remote", "--url", server.url, "--out", str(tmp_path / "r")]) == 0
+        )
+    finally:
+        server.stop()
+    assert eval_main([*common, "--out", str(tmp_path / "l")]) == 0
+
+    def episodes(folder):
+        lines = (tmp_path / folder / "episodes.jsonl").read_text().splitlines()
+        rows = [json.loads(line) for line in lines]
+        return sorted((r["init_state"], r["outcome"], r["steps"], r["perturbed_steps"]) for r in rows)
+
+    remote, local = episodes("r"), episodes("l")
+    assert len(remote) == 2 and all(outcome != "error" for _, outcome, _, _ in remote)
+    assert remote == local

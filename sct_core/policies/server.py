@@ -27,10 +27,11 @@ import socket
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Literal, Protocol
+from dataclasses import dataclass, field
+from typing import Annotated, Protocol
 
 import numpy as np
+import tyro
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
@@ -47,32 +48,34 @@ from sct_core.policies.openvla_protocol import (
     episode_from_request,
     observation_from_request,
 )
+from sct_core.policies.spec import PolicySpec
 
 log = logging.getLogger(__name__)
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
+def _served_policy() -> PolicySpec:
+    return PolicySpec(name="tinyvla")
+
+
 @dataclass(frozen=True)
 class ServeConfig:
-    """Serve a policy over OpenVLA's POST /act protocol."""
+    """Serve a policy over OpenVLA's POST /act protocol (the policy flags are those of app and eval)."""
 
-    policy: Literal["scripted", "openvla", "tinyvla"] = "openvla"
-    host: str = "127.0.0.1"  # 0.0.0.0 exposes the policy to your network
+    policy: Annotated[PolicySpec, tyro.conf.arg(name="")] = field(default_factory=_served_policy)
+    suite: str = "spatial"
+    """--policy tinyvla without --checkpoint serves models/tinyvla-<suite>."""
+    host: str = "127.0.0.1"
+    """Interface to listen on (0.0.0.0 exposes the policy to your network)."""
     port: int = 8000
-    checkpoint: str | None = None  # --policy openvla: local checkpoint folder (tinyvla: optional)
-    suite: str = "spatial"  # --policy tinyvla without --checkpoint: serve models/tinyvla-<suite>
-    unnorm_key: str | None = None  # --policy openvla: default dataset statistics key
-    device: str = "auto"
-    dtype: str = "auto"
-    scripted_preset: Literal["default", "expert"] = "default"  # --policy scripted
-    max_body_mb: float = 8.0  # larger request bodies get 413
-    max_sessions: int = 64  # --policy scripted: episodes kept at once
+    max_body_mb: float = 8.0
+    """Larger request bodies get 413."""
+    max_sessions: int = 64
+    """--policy scripted: episodes kept at once (an evicted one gets 409)."""
 
     def __post_init__(self):
-        if self.policy not in ("scripted", "openvla", "tinyvla"):
-            raise ValueError(f"policy must be 'scripted', 'openvla' or 'tinyvla', got {self.policy!r}")
-        if self.policy == "openvla" and not self.checkpoint:
-            raise ValueError("--policy openvla needs --checkpoint PATH (a local OpenVLA checkpoint folder)")
+        if self.policy.name == "remote":
+            raise ValueError("serve-policy serves a local policy: --policy scripted, tinyvla or openvla")
         if not (isinstance(self.port, int) and 0 <= self.port <= 65535):
             raise ValueError(f"port must be in [0, 65535], got {self.port!r}")
         if not self.max_body_mb > 0:
@@ -192,19 +195,13 @@ def build_app(served: ServedPolicy, max_body_bytes: int = 8 << 20):
 def build_served(cfg: ServeConfig) -> ServedPolicy:
     from sct_core.policies.factory import make_policy
 
-    if cfg.policy == "openvla":
-        kw = dict(
-            checkpoint_dir=cfg.checkpoint, unnorm_key=cfg.unnorm_key, device=cfg.device, dtype=cfg.dtype
+    spec = cfg.policy
+    kw = spec.kwargs(cfg.suite)
+    if spec.name == "scripted":
+        return ServedStateful(
+            "scripted", lambda action_spec: make_policy("scripted", action_spec, **kw), cfg.max_sessions
         )
-        return ServedOpenVLA(make_policy("openvla", None, **kw))
-    if cfg.policy == "tinyvla":
-        kw = dict(
-            checkpoint_dir=cfg.checkpoint, unnorm_key=cfg.unnorm_key, device=cfg.device, dtype=cfg.dtype
-        )
-        return ServedOpenVLA(make_policy("tinyvla", None, suite=cfg.suite, **kw))
-    return ServedStateful(
-        "scripted", lambda spec: make_policy("scripted", spec, preset=cfg.scripted_preset), cfg.max_sessions
-    )
+    return ServedOpenVLA(make_policy(spec.name, None, **kw))
 
 
 class RunningServer:
@@ -238,7 +235,6 @@ class RunningServer:
 
 
 def main(argv: list[str], prog: str) -> int:
-    import tyro
     import uvicorn
 
     cfg = tyro.cli(ServeConfig, args=argv, prog=prog)

@@ -8,6 +8,11 @@ Per task: 2 bare-policy first-success warm-up episodes on init states 49 and 48 
 images form the memory, their frames give the near-success negatives and the reset view), then
 self-stop episodes with modules c and tau 1.0 (nothing stops) on init states 0..N-1 against that
 frozen memory. One `<suite>.npz` and one `<suite>.parquet` (traces) per suite.
+
+    .venv/bin/python benchmarks/termination_study_collect.py --quality --image-size 96 \
+        --episodes-per-task 5 --out results/quality-study
+
+writes quality-threshold traces instead (`--quality`).
 """
 
 from __future__ import annotations
@@ -42,6 +47,9 @@ class Args:
     suites: tuple[str, ...] = ("spatial", "object", "goal", "long")
     episodes_per_task: int = 3
     image_size: int = 224
+    quality: bool = False
+    """instead: quality-threshold traces (modules ab, empty memory: the gate opens, nothing is
+    perturbed), `<suite>-ab.parquet` only, no warm-up and no frames"""
 
 
 class Frames:
@@ -70,6 +78,9 @@ def main() -> None:
     base = with_modules(SCTConfig(), "c")
     prep = Preprocess(base.termination_size, base.termination_grayscale)
     for suite in args.suites:
+        if args.quality:
+            _quality_run(suite, args)
+            continue
         t0 = time.perf_counter()
         env = TabletopEnv(suite, image_size=args.image_size, cameras=("agentview",))
         pol = make_policy("scripted", env.action_spec)
@@ -113,6 +124,22 @@ def main() -> None:
             reset_frame=np.asarray(resets["frame"]),
         )
         env.close()
+
+
+def _quality_run(suite: str, args: Args) -> None:
+    env = TabletopEnv(suite, image_size=args.image_size, cameras=("agentview",))
+    pol = make_policy("scripted", env.action_spec)
+    cfg = dataclasses.replace(with_modules(SCTConfig(), "ab"), tau=1.0)
+    rec = TraceRecorder()
+    for task in env.tasks():
+        for init in range(args.episodes_per_task):
+            ctrl = SCTController(cfg, ExperienceMemory(), features_for(pol, cfg), env.action_spec)
+            Episode(
+                env, pol, ctrl, task.task_id, init, seed=init, protocol="self-stop", observers=[rec]
+            ).run()
+    write_traces(args.out / f"{suite}-ab.parquet", rec.episodes)
+    print(f"{suite}: {len(rec.episodes)} quality episodes", flush=True)
+    env.close()
 
 
 def _keep(store: dict, kind: str, task: int, init: int, ep: Episode, frames: Frames) -> None:

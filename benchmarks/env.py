@@ -11,19 +11,20 @@ configurations run side by side in one process, so the ratios are comparable.
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import tyro
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
+from sct_core.process_env import configure_process
 
-from sct_core.envs.tabletop import SUITE_NAMES, TabletopEnv  # noqa: E402
-from sct_core.envs.tabletop.probes import grasp_lift  # noqa: E402
-from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig  # noqa: E402
+if TYPE_CHECKING:
+    import numpy as np
+
+    from sct_core.envs.tabletop import TabletopEnv
 
 
 @dataclass(frozen=True)
@@ -35,13 +36,17 @@ class Args:
     grasp_sweep: bool = False  # also grasp the spatial bowl at xy offsets and report lift/slip
 
     def __post_init__(self) -> None:
-        if self.suite not in SUITE_NAMES:
-            raise ValueError(f"--suite must be one of {SUITE_NAMES}, got {self.suite!r}")
+        from sct_core.envs.factory import suites_for
+
+        if self.suite not in suites_for("embedded"):
+            raise ValueError(f"--suite must be one of {suites_for('embedded')}, got {self.suite!r}")
         if self.steps < 10 or self.resets < 1:
             raise ValueError(f"--steps must be >= 10 and --resets >= 1, got {self.steps}, {self.resets}")
 
 
 def steps_per_second(env: TabletopEnv, steps: int) -> float:
+    from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
+
     policy = ScriptedPolicy(env.action_spec, ScriptedPolicyConfig.expert())
     task = env.tasks()[0]
     done, elapsed, k = 0, 0.0, 0
@@ -60,6 +65,11 @@ def steps_per_second(env: TabletopEnv, steps: int) -> float:
 
 
 def grasp_sweep() -> None:
+    import numpy as np
+    from probes import grasp_lift  # tests/probes.py (on sys.path from main)
+
+    from sct_core.envs.tabletop import TabletopEnv
+
     env = TabletopEnv("spatial", cameras=())
     offsets = [0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.035, 0.04]
     print("\nbowl (6 cm wide) grasped off-centre: lifted = rose > 10 cm of the 20 cm lift")
@@ -75,13 +85,36 @@ def grasp_sweep() -> None:
 
 
 def save_atomic_png(path: Path, rgb: np.ndarray) -> None:
+    import cv2
+
     tmp = path.with_suffix(".tmp.png")
     if not cv2.imwrite(str(tmp), rgb[:, :, ::-1]):
         raise OSError(f"could not write {tmp}")
     os.replace(tmp, path)
 
 
-def main(args: Args) -> None:
+def save_scenes(folder: str) -> None:
+    """One full-quality 256² agentview frame of task 0 per suite, as `<suite>.png`."""
+    from sct_core.envs.factory import suites_for
+    from sct_core.envs.tabletop import TabletopEnv
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    suites = suites_for("embedded")
+    for suite in suites:
+        env = TabletopEnv(suite, image_size=256, cameras=("agentview",), render_quality="full")
+        save_atomic_png(out / f"{suite}.png", env.reset(0, 0).images["agentview"])
+        env.close()
+    print(f"\nsaved {', '.join(f'{s}.png' for s in suites)} to {out}")
+
+
+def main() -> None:
+    configure_process()  # before mujoco and numpy's BLAS are imported
+    args = tyro.cli(Args)
+    # grasp_lift is a test helper (tests/probes.py), kept out of the installed package
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from sct_core.envs.tabletop import TabletopEnv
+
     rows = []
     for label, cams, quality in [
         ("no camera", (), "fast"),
@@ -107,14 +140,8 @@ def main(args: Args) -> None:
     if args.grasp_sweep:
         grasp_sweep()
     if args.save_scenes:
-        out = Path(args.save_scenes)
-        out.mkdir(parents=True, exist_ok=True)
-        for suite in SUITE_NAMES:
-            env = TabletopEnv(suite, image_size=256, cameras=("agentview",), render_quality="full")
-            save_atomic_png(out / f"{suite}.png", env.reset(0, 0).images["agentview"])
-            env.close()
-        print(f"\nsaved {', '.join(f'{s}.png' for s in SUITE_NAMES)} to {out}")
+        save_scenes(args.save_scenes)
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main()

@@ -12,19 +12,19 @@ median of the within-round ratios (fair when other load on the machine comes and
 from __future__ import annotations
 
 import os
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-# One BLAS thread (as the eval workers run), so the mat-vec and the one-threaded floor compare
-# like with like on a shared machine; export OPENBLAS_NUM_THREADS to override.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import tyro
+from tqdm import tqdm
 
-import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
+from sct_core.process_env import configure_process
 
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+if TYPE_CHECKING:
+    import numpy as np
 
-from sct_core.termination import Preprocess, TerminationDetector  # noqa: E402
+    from sct_core.termination import Preprocess
 
 TASK = "bench"
 IMAGE_SHAPE = (224, 224, 3)  # what the camera gives; Preprocess decides what is compared
@@ -46,6 +46,8 @@ def timed_rounds(fns: dict, min_time: float) -> dict[str, np.ndarray]:
     """Seconds of each fn() per round, all fns run once per round (at least 3 rounds, about
     min_time in all). Interleaving gives every candidate the same background load, so ratios
     taken within a round stay fair on a busy machine."""
+    import numpy as np
+
     times: dict[str, list[float]] = {name: [] for name in fns}
     start = time.perf_counter()
     rounds = 0
@@ -59,6 +61,10 @@ def timed_rounds(fns: dict, min_time: float) -> dict[str, np.ndarray]:
 
 
 def run_case(pre: Preprocess, n: int, pool: np.ndarray, query: np.ndarray, args: Args) -> dict:
+    import numpy as np
+
+    from sct_core.termination import TerminationDetector
+
     det = TerminationDetector(0.9, pre)
     chunk = max(1, n // 20)
     for start in tqdm(range(0, n, chunk), desc=f"filling N={n} {label(pre)}", leave=False):
@@ -109,7 +115,15 @@ def label(pre: Preprocess) -> str:
     return f"{size} {'gray' if pre.grayscale else 'RGB'}"
 
 
-def main(args: Args) -> None:
+def main() -> None:
+    # One BLAS thread (as the eval workers run), so the mat-vec and the one-threaded floor compare
+    # like with like on a shared machine; export OPENBLAS_NUM_THREADS to override.
+    configure_process()  # before numpy's BLAS is loaded
+    args = tyro.cli(Args)
+    import numpy as np
+
+    from sct_core.termination import Preprocess
+
     rng = np.random.default_rng(0)
     pool = rng.integers(0, 256, size=(args.distinct_images, *IMAGE_SHAPE), dtype=np.uint8)
     query = pool[3] // 2 + rng.integers(0, 128, size=IMAGE_SHAPE, dtype=np.uint8)
@@ -140,4 +154,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main()

@@ -12,8 +12,9 @@ the action to execute and everything the step record needs to explain it.
   closes when the gripper has been commanded closed for `grasp_hold_steps` consecutive steps
   (counted from the opening); with "all" it stays open. Under "sliding" a closed gate may reopen
   only while the gripper is commanded open (a grasp is still to come).
-- Termination Detection (module C), after `min_steps_before_stop` steps, matches the current
-  camera image against this task's success images; the stop flag is set iff S_max > tau. A stop
+- Termination Detection (module C) matches the current camera image against this task's success
+  images at every step; the stop flag is set iff S_max > tau and `min_steps_before_stop` steps
+  have passed. A stop
   refers to the observation passed in: the runner then withholds the action.
 """
 
@@ -41,7 +42,7 @@ class ControllerDecision:
     scores: TrajectoryScores | None  # latest evaluation; None before the window is full
     gate_open: bool  # gate state when this step's action was chosen
     lwme: LWMEDiagnostics | None  # None when no perturbation was attempted
-    termination: TerminationDiagnostics | None  # None when module C is off or before min steps
+    termination: TerminationDiagnostics | None  # None when module C is off
     stop: bool
     displacement: np.ndarray  # (3,) metres: accumulated sum of pos_scale * (final - original)[:3]
     feature: np.ndarray  # visual feature v of `obs` (the memory stores it for successful episodes)
@@ -66,6 +67,10 @@ def config_changes(old: SCTConfig, new: SCTConfig) -> list[str]:
     """Human-readable `path: old -> new` lines for every field that differs."""
     a, b = _flatten(config_to_dict(old)), _flatten(config_to_dict(new))
     return [f"{k}: {a[k]!r} -> {b[k]!r}" for k in a if a[k] != b[k]]
+
+
+# Per-episode fields of `SCTController` that `get_state` copies as they are (immutable values).
+_EPISODE_STATE = ("_task", "_key", "_t", "_scores", "_evaluated", "_gate", "_ever_opened", "_held", "_closing")
 
 
 class SCTController:
@@ -142,6 +147,36 @@ class SCTController:
         self._held = 0  # consecutive close-commanded steps since the gate opened
         self._closing = 0  # consecutive close-commanded steps (any gate state)
         self._displacement = np.zeros(3)
+
+    def get_state(self) -> dict:
+        """This episode's controller state (trajectory window, gate, counters, displacement,
+        settings and memory), for `set_state` on this or another controller."""
+        if self._task is None:
+            raise RuntimeError("call SCTController.reset(task, obs) before get_state()")
+        state = {k: getattr(self, k) for k in _EPISODE_STATE}
+        state.update(
+            positions=list(self._positions),  # the poses themselves are never changed in place
+            quats=list(self._quats),
+            displacement=self._displacement.copy(),
+            config=self._cfg,
+            pending=self._pending,
+            spec=self._spec,
+            memory=self.memory,
+        )
+        return state
+
+    def set_state(self, state: dict) -> None:
+        """Continue an episode from `get_state()`'s result (its settings included; a later
+        `update_config` still applies from the next step)."""
+        self._spec = state["spec"]
+        if state["config"] is not self._cfg or self._perturber is None:
+            self._apply(state["config"])
+        self._pending = state["pending"]
+        self.memory = state["memory"]
+        for k in _EPISODE_STATE:
+            setattr(self, k, state[k])
+        self._positions, self._quats = list(state["positions"]), list(state["quats"])
+        self._displacement = state["displacement"].copy()
 
     def _record_pose(self, obs: Observation) -> None:
         # Step 0's obs is the reset observation, already on the path.
@@ -256,7 +291,7 @@ class SCTController:
 
     def _terminate(self, obs: Observation, events: list[str]) -> tuple[TerminationDiagnostics | None, bool]:
         cfg = self._cfg
-        if not cfg.module_c or self._t < cfg.min_steps_before_stop:
+        if not cfg.module_c:
             return None, False
         if cfg.termination_camera not in obs.images:
             raise ValueError(
@@ -275,7 +310,8 @@ class SCTController:
             top=tuple((int(m.index), float(m.score)) for m in matches),
             top_images=tuple(images[m.index] for m in matches),
         )
-        stop = diag.best_score > cfg.tau
+        # S_max is reported from step 0 (so a trace can tune min_steps); only the stop waits for it
+        stop = diag.best_score > cfg.tau and self._t >= cfg.min_steps_before_stop
         if stop:
             events.append(f"stop issued (S_max {diag.best_score:.4f} > tau {cfg.tau:.4f})")
         return diag, stop

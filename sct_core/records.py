@@ -67,7 +67,7 @@ class StepRecord:
     quality_threshold: float
     gate_open: bool
     lwme: LWMEDiagnostics | None  # None when no perturbation was attempted this step
-    termination: TerminationDiagnostics | None  # None when module C is off or before min steps
+    termination: TerminationDiagnostics | None  # None when module C is off
     stop: bool  # the controller issued a stop signal at this step
     goal_holds: bool  # the task's goal predicate holds after this step
     eef_pos: np.ndarray  # (3,) executed end-effector position after this step

@@ -89,8 +89,8 @@ def test_records_are_complete_and_ordered(env, expert_episode):
         assert r.body_xpos.shape == (env.model.nbody, 3) and r.body_xquat.shape == (env.model.nbody, 4)
         assert set(r.timings) == {"policy", "sct", "env"}
         assert (r.scores is None) == (i < SCTConfig().window - 1)
-        # min_steps_before_stop = 20: termination diagnostics from step 20 on (nan: no memory yet)
-        assert (r.termination is None) == (i < SCTConfig().min_steps_before_stop)
+        # module C scores every step (nan: no memory yet); only a stop waits for min steps
+        assert r.termination is not None and np.isnan(r.termination.best_score)
     assert ep.records[-1].sim_time > ep.records[0].sim_time > 0
 
 

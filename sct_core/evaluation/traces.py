@@ -415,3 +415,34 @@ def _episode_starts(cols: dict[str, np.ndarray], source: Path) -> np.ndarray:
         bad = ids[np.flatnonzero(cols["step"] != expected)[0]]
         raise ValueError(f"episode {bad!r} in {source} does not hold steps 0, 1, 2, ... in order")
     return starts
+
+
+TRACES_FILE = "traces.parquet"  # one run's traces in an eval output folder
+TRACE_PARTS = "traces.parts"  # per-episode files the workers write while the run goes on
+
+
+def merge_traces(parts: Path, target: Path) -> Path | None:
+    """Fold the per-episode files under `parts` into `target` (an episode written again, e.g. an
+    error re-run on resume, replaces its earlier trace), atomically, then remove `parts`. Returns
+    `target`, or None when there is nothing to write."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    files = sorted(Path(parts).glob("*.parquet")) if Path(parts).is_dir() else []
+    new = [pq.read_table(f) for f in files]
+    old = pq.read_table(target) if Path(target).exists() else None
+    if not new and old is None:
+        return None
+    if new:
+        fresh = pa.concat_tables(new)
+        if old is not None:
+            ids = pa.array(sorted(set(fresh.column("episode_id").to_pylist())), pa.string())
+            mask = pa.compute.invert(pa.compute.is_in(old.column("episode_id").cast(pa.string()), ids))
+            old = old.filter(mask)
+        merged = fresh if old is None else pa.concat_tables([old, fresh], promote_options="permissive")
+        with atomic_file(Path(target), "wb") as f:
+            pq.write_table(merged.combine_chunks(), f, compression="zstd", use_dictionary=True)
+    shutil.rmtree(parts, ignore_errors=True)
+    return Path(target)

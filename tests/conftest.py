@@ -1,14 +1,17 @@
-"""Test-wide settings: headless EGL rendering, no hub downloads, deterministic hypothesis."""
+"""Test-wide settings: the entry points' process settings (headless EGL rendering, one BLAS
+thread, rerun's log filter), no hub downloads, deterministic hypothesis."""
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from hypothesis import settings
+
+from sct_core.process_env import configure_process
+
+configure_process()  # conftest is the tests' entry point: before any test module imports mujoco
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-
-from hypothesis import settings  # noqa: E402
 
 settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True)
 settings.load_profile("ci")

@@ -36,7 +36,7 @@ class PolicySpec:
     dtype: str = "auto"
     """openvla / tinyvla: auto (bf16 on a GPU, float32 on the CPU) | float32 | bfloat16 | float16."""
     policy_args: tuple[str, ...] = ()
-    """Further policy options as name=value (e.g. timeout_s=10 for remote, device=cpu for openvla)."""
+    """Further policy options as name=value (e.g. timeout_s=10 deadline_s=60 for remote)."""
 
     def __post_init__(self) -> None:
         if self.name not in POLICIES:

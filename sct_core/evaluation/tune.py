@@ -28,7 +28,9 @@ a finite S_max.
 Quality threshold. The gate opens iff some evaluated quality is below the threshold (exact for
 "once" and "sliding": the first opening is never suppressed), so the activation rate per value is
 exact on traces where the path was not perturbed. The AUROC is that of low (minimum) quality as a
-predictor of the episode failing. Perturbed steps change the path and the outcome after them; such
+predictor of the episode failing, failure meaning the goal never held (the first-success outcome,
+under either protocol: a self-stop failure after the goal held is post-success drift, which the
+grasp gate does not address). Perturbed steps change the path and the outcome after them; such
 runs get a warning (record with `--modules none` or `c` once the controller scores the path in
 every row, or with `ab` and an empty memory).
 
@@ -236,7 +238,7 @@ def stop_outcome(data: StopData, tau: float, min_steps: int, value: float | None
 @dataclass(frozen=True)
 class QualityData(_PerEpisode):
     min_quality: np.ndarray  # (E,) lowest evaluated quality (NaN: never evaluated)
-    failure: np.ndarray  # (E,) bool
+    failure: np.ndarray  # (E,) bool: the goal never held (what the grasp gate is meant to prevent)
     perturbed: np.ndarray  # (E,) bool: some step was perturbed
     episode_ids: np.ndarray
     suites: np.ndarray
@@ -250,7 +252,7 @@ class QualityData(_PerEpisode):
             )
         return QualityData(
             min_quality=qmin,
-            failure=traces.episode_values("outcome") == "failure",
+            failure=~traces.padded("goal_holds", False).any(axis=1),
             perturbed=traces.padded("perturbed", False).any(axis=1),
             episode_ids=traces.episode_values("episode_id"),
             suites=traces.episode_values("suite"),
@@ -503,8 +505,8 @@ def _quality_report(cfg: TuneConfig, traces: Traces, values: list[float], out: P
     js = [youden(data.subset(sel), v) for v in values]
     finite = [i for i, j in enumerate(js) if not math.isnan(j)]
     lines = [
-        f"Episodes: {data.num_episodes} ({int(data.failure.sum())} failures). Low quality as a predictor "
-        f"of failure: AUROC {au:.3f}."
+        f"Episodes: {data.num_episodes} ({int(data.failure.sum())} never reached the goal). Low quality "
+        f"as a predictor of that failure: AUROC {au:.3f}."
     ]
     pick = None
     if finite:

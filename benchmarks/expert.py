@@ -9,24 +9,25 @@ or the task's step limit (failure). Rendering is off (the policy reads privilege
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import tyro
+from tqdm import tqdm
 
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+from sct_core.process_env import configure_process
 
-from sct_core.envs.tabletop import SUITE_NAMES, TabletopEnv  # noqa: E402
-from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig  # noqa: E402
+if TYPE_CHECKING:
+    from sct_core.envs.tabletop import TabletopEnv
+    from sct_core.policies.scripted import ScriptedPolicy
 
 
 @dataclass(frozen=True)
 class Args:
     config: str = "expert"  # "expert" | "default"
-    suites: tuple[str, ...] = SUITE_NAMES
+    suites: tuple[str, ...] = ()
+    """Suites to run (empty: every suite of the embedded benchmark)."""
     init_states: int = 50
     seed_offset: int = 0
 
@@ -50,10 +51,18 @@ def run_episode(
     return False, task.max_steps
 
 
-def main(args: Args) -> None:
+def main() -> None:
+    configure_process()  # before mujoco and numpy's BLAS are imported
+    args = tyro.cli(Args)
+    import numpy as np
+
+    from sct_core.envs.factory import suites_for
+    from sct_core.envs.tabletop import TabletopEnv
+    from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
+
     cfg = getattr(ScriptedPolicyConfig, args.config)()
     rows = []
-    for suite in args.suites:
+    for suite in args.suites or suites_for("embedded"):
         env = TabletopEnv(suite, cameras=(), seed_offset=args.seed_offset)
         policy = ScriptedPolicy(env.action_spec, cfg)
         t0 = time.perf_counter()
@@ -86,4 +95,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main()

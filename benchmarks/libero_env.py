@@ -1,8 +1,8 @@
 """LIBERO adapter benchmark: env creation, reset, steps/s per camera setting, and the scripted
 stand-in's success per task (first-success protocol, the suite's step limit).
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/libero_env.py --suite spatial --init-states 5
-    MUJOCO_GL=egl .venv/bin/python benchmarks/libero_env.py --suite object --tasks 0 1 --skip-speed
+    .venv/bin/python benchmarks/libero_env.py --suite spatial --init-states 5
+    .venv/bin/python benchmarks/libero_env.py --suite object --tasks 0 1 --skip-speed
 
 Prints markdown tables (the numbers in docs/libero.md come from here) and, with --frame, saves one
 agentview frame of the suite's first task.
@@ -11,24 +11,18 @@ agentview frame of the suite's first task.
 from __future__ import annotations
 
 import os
-import sys
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-# run as a script, this file's folder comes first on sys.path and this file would shadow the
-# `libero` package itself
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+import tyro
+from tqdm import tqdm
 
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
-from PIL import Image  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+from sct_core.process_env import configure_process
 
-from sct_core.envs.libero import LiberoEnv  # noqa: E402
-from sct_core.policies.scripted import ScriptedPolicyConfig  # noqa: E402
-from sct_core.policies.scripted_libero import LiberoScriptedPolicy  # noqa: E402
+if TYPE_CHECKING:
+    from sct_core.envs.libero import LiberoEnv
+    from sct_core.policies.scripted_libero import LiberoScriptedPolicy
 
 
 @dataclass(frozen=True)
@@ -53,6 +47,11 @@ def _timed(fn):
 
 
 def speed_table(args: Args) -> None:
+    import numpy as np
+    from PIL import Image
+
+    from sct_core.envs.libero import LiberoEnv
+
     rows = []
     for label, kw in (
         ("agentview + wrist, 256 -> 224 (OpenVLA)", {"cameras": ("agentview", "wrist")}),
@@ -97,6 +96,12 @@ def episode(env: LiberoEnv, policy: LiberoScriptedPolicy, task_id: int, init_sta
 
 
 def success_table(args: Args) -> None:
+    import numpy as np
+
+    from sct_core.envs.libero import LiberoEnv
+    from sct_core.policies.scripted import ScriptedPolicyConfig
+    from sct_core.policies.scripted_libero import LiberoScriptedPolicy
+
     env = LiberoEnv(args.suite, cameras=())
     config = getattr(ScriptedPolicyConfig, args.preset)()
     policy = LiberoScriptedPolicy(env.action_spec, config)
@@ -124,6 +129,7 @@ def success_table(args: Args) -> None:
 
 
 def main() -> None:
+    configure_process()  # before mujoco and numpy's BLAS are imported
     args = tyro.cli(Args)
     if not args.skip_speed:
         speed_table(args)

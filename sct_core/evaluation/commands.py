@@ -23,6 +23,7 @@ from sct_core.atomic import atomic_write_text
 from sct_core.config import TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
 from sct_core.envs.base import TaskSpec
 from sct_core.envs.factory import make_env
+from sct_core.evaluation.paired import paired_stats, paired_table, paired_to_json
 from sct_core.evaluation.plots import sweep_plot
 from sct_core.evaluation.results import ResultsStore
 from sct_core.evaluation.rounds import EpisodeJob, RowRun, latest_per_episode, make_backend
@@ -234,6 +235,8 @@ def run_rows(cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]]) -> t
 def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, errors, stats, tables: str) -> None:
     store = ResultsStore(cfg.out)
     command = " ".join([prog, *argv])
+    paired = paired_stats(episodes)  # each row vs the baseline row (none), when it ran
+    tables = f"{tables}\n\n{paired_table(paired)}" if paired else tables
     store.write_summary(
         {
             "command": command,
@@ -249,6 +252,7 @@ def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, errors
             "errors": errors,
             "sct": config_to_dict(cfg.run.sct),
             "rows": stats_to_json(stats),
+            "paired": paired_to_json(paired),
         }
     )
     atomic_write_text(cfg.out / "results.md", f"Command: `{command}`\n\n{tables}\n")

@@ -40,23 +40,48 @@ class Gauge:
         return GOOD if (self.value >= self.threshold) == self.good_above else BAD
 
 
-def _fmt(x: float) -> str:
-    return f"{x:.3f}" if math.isfinite(x) else "—"
+def _fmt(x: float, digits: int = 3) -> str:
+    return f"{x:.{digits}f}" if math.isfinite(x) else "—"
 
 
-def gauge_rows(record: StepRecord, max_steps: int) -> list[Gauge]:
-    """The gauges for one step: scores vs the quality threshold, S_max vs τ, n_eff, step vs limit."""
+@dataclass(frozen=True)
+class Thresholds:
+    """What the gauges compare against: the recorded step's own values, or the current knobs
+    (a knob moved while paused shows at once; it applies from the next step)."""
+
+    quality: float
+    tau: float
+    weights: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)  # efficiency, stability, smoothness
+
+    @classmethod
+    def of(cls, record: StepRecord) -> Thresholds:
+        t = record.termination
+        return cls(float(record.quality_threshold), float(t.threshold) if t is not None else math.nan)
+
+
+SUB_SCORES = ("efficiency", "stability", "smoothness")
+
+
+def gauge_rows(record: StepRecord, max_steps: int, thresholds: Thresholds | None = None) -> list[Gauge]:
+    """The gauges for one step. Only what is compared is coloured: quality against the quality
+    threshold, S_max against τ; the sub-scores are neutral, labelled with their weight in the
+    quality mean. Step is the page's (1-based) step against the limit."""
+    th = thresholds or Thresholds.of(record)
     rows: list[Gauge] = []
-    q = record.quality_threshold
+    q = th.quality
     s = record.scores
-    for name in ("efficiency", "stability", "smoothness", "quality"):
+    total = sum(th.weights) or 1.0
+    for name, w in zip(SUB_SCORES, th.weights, strict=True):
         v = float(getattr(s, name)) if s is not None else math.nan
-        rows.append(Gauge(name, v, 0.0, 1.0, q, True, f"{_fmt(v)} / {q:.2f}"))
+        rows.append(Gauge(f"{name} ×{w / total:.2f}", v, 0.0, 1.0, None, True, _fmt(v)))
+    v = float(s.quality) if s is not None else math.nan
+    rows.append(Gauge("quality", v, 0.0, 1.0, q, True, f"{_fmt(v)} / {q:.3f}"))
     t = record.termination
     best = float(t.best_score) if t is not None else math.nan
-    tau = float(t.threshold) if t is not None else math.nan
-    # Above τ means "stop": red marks the stop side so a premature stop stands out.
-    rows.append(Gauge("S_max vs τ", best, 0.0, 1.0, tau, False, f"{_fmt(best)} / {_fmt(tau)}"))
+    tau = th.tau
+    # Above τ means "stop": red marks the stop side so a premature stop stands out. Four digits
+    # as in the stop event, so a value just below τ never reads as equal to it.
+    rows.append(Gauge("S_max vs τ", best, 0.0, 1.0, tau, False, f"{_fmt(best, 4)} / {_fmt(tau, 4)}"))
     n_eff = float(record.lwme.n_eff) if record.lwme is not None else math.nan
     rows.append(
         Gauge(
@@ -75,8 +100,8 @@ def gauge_rows(record: StepRecord, max_steps: int) -> list[Gauge]:
 
 
 def badges(record: StepRecord, gate_opened_at: int | None = None) -> list[tuple[str, str]]:
-    """(text, colour) badges for the discrete state at this step; `gate_opened_at` is the step the
-    gate first opened in this episode (it closes again after the grasp phase)."""
+    """(text, colour) badges for the discrete state at this step; `gate_opened_at` is the page
+    step the gate first opened in this episode (it closes again after the grasp phase)."""
     if record.gate_open:
         gate = ("gate open", BAD)
     elif gate_opened_at is not None:
@@ -88,7 +113,8 @@ def badges(record: StepRecord, gate_opened_at: int | None = None) -> list[tuple[
         out.append(("perturbed", "#ff7f0e"))
     if record.lwme is not None and not record.lwme.supported:
         out.append((f"no LWME support: {record.lwme.reason}", "#7f7f7f"))
-    out.append(("STOP issued" if record.stop else "running", BAD if record.stop else NEUTRAL))
+    if record.stop:
+        out.append(("STOP issued", BAD))
     if record.goal_holds:
         out.append(("goal holds", GOOD))
     return out
@@ -137,8 +163,17 @@ class GaugesView:
         # A plain field as well: the step counter tests and scripts read back.
         self.step = server.gui.add_number("Step", 0, step=1, disabled=True)
 
-    def update(self, record: StepRecord, max_steps: int, gate_opened_at: int | None = None) -> None:
-        self.html.content = render_html(gauge_rows(record, max_steps), badges(record, gate_opened_at))
+    def update(
+        self,
+        record: StepRecord,
+        max_steps: int,
+        gate_opened_at: int | None = None,
+        thresholds: Thresholds | None = None,
+        note: str = "",
+    ) -> None:
+        self.html.content = render_html(
+            gauge_rows(record, max_steps, thresholds), badges(record, gate_opened_at), note
+        )
         self.step.value = record.step + 1
 
     def clear(self, note: str) -> None:

@@ -24,8 +24,17 @@ class History:
         self.tau: list[float] = []
         self.original: list[np.ndarray] = []
         self.final: list[np.ndarray] = []
-        self.gate_open_step: int | None = None
+        self.gate_open_step: int | None = None  # 0-based record step
         self.gate_open_pos: np.ndarray | None = None
+        self.scored_step: int | None = None  # 0-based record step the scores first appeared
+
+    @classmethod
+    def of(cls, records) -> History:
+        """The history of these records (e.g. the first k of a run, for the timeline)."""
+        h = cls()
+        for record in records:
+            h.add(record)
+        return h
 
     def __len__(self) -> int:
         return len(self.steps)
@@ -36,6 +45,8 @@ class History:
         self.bare.append(np.asarray(record.bare_eef_pos, dtype=float))
         self.perturbed.append(bool(record.perturbed))
         s = record.scores
+        if s is not None and self.scored_step is None:
+            self.scored_step = record.step
         self.scores.append(tuple(float(getattr(s, n)) for n in SCORE_NAMES) if s else (np.nan,) * 4)
         self.quality_threshold.append(float(record.quality_threshold))
         term = record.termination

@@ -37,8 +37,22 @@ def _caption(tile: np.ndarray, text: str, color=(255, 255, 255)) -> None:
     cv2.putText(tile, text, (3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.36, color, 1, cv2.LINE_AA)
 
 
-def composite(camera: np.ndarray | None, diag: TerminationDiagnostics | None) -> np.ndarray:
-    """The 448x224 picture: camera | (#1 #2 / #3 S_max-vs-τ)."""
+def not_checked(module_c: bool, min_steps: int) -> tuple[str, str]:
+    """Why a step has no termination check: (short text for the picture, sentence)."""
+    if not module_c:
+        return "C is off", "module C (termination) is off"
+    first = min_steps + 1
+    return f"from step {first}", f"S_max is checked from step {first} (min steps before stop {min_steps})"
+
+
+NO_IMAGE = "no success image for this task (press Warm up on the Memory tab)"
+
+
+def composite(
+    camera: np.ndarray | None, diag: TerminationDiagnostics | None, reason: str = "not checking"
+) -> np.ndarray:
+    """The 448x224 picture: camera | (#1 #2 / #3 S_max-vs-τ); `reason` says why there is no
+    check when `diag` is None."""
     out = np.full((SIDE, 2 * SIDE, 3), EMPTY, np.uint8)
     if camera is not None:
         out[:, :SIDE] = fit(camera, SIDE)
@@ -54,10 +68,13 @@ def composite(camera: np.ndarray | None, diag: TerminationDiagnostics | None) ->
             _caption(tile, f"#{k + 1} none")
     info = out[TILE:, SIDE + TILE :]
     info[:] = 250
-    lines = ["not checking" if diag is None else f"S_max {float(diag.best_score):.3f}"]
-    if diag is not None:
-        lines.append(f"tau   {float(diag.threshold):.3f}")
-        stop = np.isfinite(diag.best_score) and diag.best_score > diag.threshold
+    if diag is None:
+        lines = ["no check:", reason]
+    elif not np.isfinite(diag.best_score):
+        lines = ["no success", "image for", "this task"]
+    else:
+        stop = diag.best_score > diag.threshold
+        lines = [f"S_max {float(diag.best_score):.4f}", f"tau   {float(diag.threshold):.4f}"]
         lines.append("-> stop" if stop else "-> go on")
     for i, line in enumerate(lines):
         cv2.putText(
@@ -66,12 +83,13 @@ def composite(camera: np.ndarray | None, diag: TerminationDiagnostics | None) ->
     return out
 
 
-def match_lines(diag: TerminationDiagnostics | None) -> str:
-    """Markdown list of the matches with exact scores (the picture shows rounded ones)."""
+def match_lines(diag: TerminationDiagnostics | None, reason: str = "no check at this step") -> str:
+    """Markdown list of the matches with exact scores (the picture shows rounded ones); `reason`
+    says why there is no check when `diag` is None."""
     if diag is None:
-        return "Nearest success memories: module C is off or the episode is too young."
-    if not diag.top:
-        return "Nearest success memories: none stored for this task (warm up the memory)."
+        return f"Nearest success memories: {reason}."
+    if not diag.top or not np.isfinite(diag.best_score):
+        return f"Nearest success memories: {NO_IMAGE}."
     rows = [
         f"#{k + 1} memory {int(i)}: S = {float(s):.4f} ({'above' if s > diag.threshold else 'below'} τ)"
         for k, (i, s) in enumerate(diag.top)
@@ -88,10 +106,23 @@ class ImagesView:
         self.caption = server.gui.add_markdown(match_lines(None))
         self._camera_frame: np.ndarray | None = None
 
-    def update(self, images: dict[str, np.ndarray], diag: TerminationDiagnostics | None) -> None:
+    def update(
+        self,
+        images: dict[str, np.ndarray],
+        diag: TerminationDiagnostics | None,
+        reason: tuple[str, str] = ("not checking", "no check at this step"),
+    ) -> None:
         frame = images.get(self.camera)
         if frame is None and images:  # a policy/env without that camera: show the first one
             frame = next(iter(images.values()))
         self._camera_frame = frame
-        self.image.image = composite(frame, diag)
-        self.caption.content = match_lines(diag)
+        self.image.image = composite(frame, diag, reason[0])
+        self.caption.content = match_lines(diag, reason[1])
+
+
+def thumbnails(images: np.ndarray, count: int = 8, side: int = 56) -> np.ndarray | None:
+    """A strip of up to `count` of a task's success images (evenly spaced); None if there are none."""
+    if len(images) == 0:
+        return None
+    picks = np.linspace(0, len(images) - 1, min(count, len(images))).round().astype(int)
+    return np.concatenate([fit(images[i], side) for i in picks], axis=1)

@@ -1,5 +1,6 @@
 """Builds every widget of the page once, in reading order: what happened (title, gauges, images),
-what to do (tabs: episode, SCT knobs, memory and recording), then the time series."""
+the timeline and event log, what to do (tabs: episode, SCT knobs, memory and recording), then the
+time series."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import viser
 
 from app.gauges import GaugesView
 from app.images import ImagesView
-from app.panels import Controls, EpisodePanel, KnobsPanel, MemoryPanel, RecordingPanel
+from app.panels import Controls, EpisodePanel, KnobsPanel, MemoryPanel, RecordingPanel, TimelinePanel
 from app.plots import PlotsView
 from sct_core.config import SCTConfig
 
@@ -17,9 +18,12 @@ from sct_core.config import SCTConfig
 @dataclass
 class Page:
     title: viser.GuiMarkdownHandle
+    state: viser.GuiHtmlHandle
     gauges: GaugesView
     images: ImagesView
     outcome: viser.GuiMarkdownHandle
+    previous: viser.GuiMarkdownHandle
+    timeline: TimelinePanel
     episode: EpisodePanel
     knobs: KnobsPanel
     memory: MemoryPanel
@@ -33,9 +37,13 @@ def build_page(
     gui = server.gui
     gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
     title = gui.add_markdown("**vla-sct**: starting…")
+    state = gui.add_html(" ")
     gauges = GaugesView(server)
     images = ImagesView(server)
     outcome = gui.add_markdown(" ")
+    previous = gui.add_markdown(" ")
+    with gui.add_folder("Timeline and events", expand_by_default=True):
+        timeline = TimelinePanel(server, controls)
     tabs = gui.add_tab_group()
     with tabs.add_tab("Episode", viser.Icon.PLAYER_PLAY):
         episode = EpisodePanel(server, controls, suites, suite)
@@ -46,4 +54,6 @@ def build_page(
         recording = RecordingPanel(server)
     with gui.add_folder("Time series", expand_by_default=True):
         plots = PlotsView(server)
-    return Page(title, gauges, images, outcome, episode, knobs, memory, recording, plots)
+    return Page(
+        title, state, gauges, images, outcome, previous, timeline, episode, knobs, memory, recording, plots
+    )

@@ -6,8 +6,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
 import viser
 
+from app.events import PAUSE_KINDS, LogLine, render_log
+from app.images import thumbnails
 from sct_core.config import TUNABLES, SCTConfig, Tunable, get_path
 
 PROTOCOLS = ("first-success", "self-stop")
@@ -27,6 +30,8 @@ class Controls(Protocol):
     def request_warm_up(self) -> None: ...
     def request_clear_memory(self) -> None: ...
     def request_reload_memory(self) -> None: ...
+    def request_scrub(self, step: int) -> None: ...
+    def set_pause_on(self, kind: str, on: bool) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -62,6 +67,14 @@ class EpisodePanel:
             "Re-run with these settings", icon=viser.Icon.REFRESH, hint="same initial state and seed"
         )
         self.speed = gui.add_slider("Speed (steps/s, 0 = max)", min=0, max=60, step=1, initial_value=20)
+        self.busy = gui.add_markdown(" ")
+        self.busy_bar = gui.add_progress_bar(0.0, animated=True, visible=False)
+        self.pause_on = {
+            kind: gui.add_checkbox(f"Pause when {what}", False, hint="stop playing at that step")
+            for kind, what in PAUSE_KINDS.items()
+        }
+        for kind, box in self.pause_on.items():
+            box.on_update(lambda _, k=kind, b=box: controls.set_pause_on(k, bool(b.value)))
         self._muted = False  # True while the session writes the widgets (no feedback loop)
 
         self.suite.on_update(lambda _: self._changed(suite=self.suite.value))
@@ -72,6 +85,17 @@ class EpisodePanel:
         self.transport.on_click(lambda event: self._transport(event.target.value))
         self.rerun.on_click(lambda _: controls.request_rerun())
         self.speed.on_update(lambda _: controls.set_speed(float(self.speed.value)))
+
+    def show_busy(self, text: str | None, percent: float = 0.0) -> None:
+        """While the worker is busy (warm-up): say so, show progress, and switch off Play / Step /
+        Reset / Re-run so a press cannot queue silently behind it (viser's button groups cannot
+        be disabled: the group is hidden meanwhile)."""
+        busy = text is not None
+        self.busy.content = f"**{text}**" if busy else " "
+        self.busy_bar.visible = busy
+        self.busy_bar.value = percent
+        self.transport.visible = not busy
+        self.rerun.disabled = busy
 
     def _transport(self, which: str) -> None:
         action = {
@@ -115,6 +139,10 @@ class KnobsPanel:
 
     def __init__(self, server: viser.ViserServer, controls: Controls, cfg: SCTConfig):
         gui = server.gui
+        self.rerun = gui.add_button(
+            "Re-run with these knobs", icon=viser.Icon.REFRESH, hint="same initial state and seed"
+        )
+        self.rerun.on_click(lambda _: controls.request_rerun())
         self.module_ab = gui.add_checkbox(
             "A+B: evaluate + perturb", cfg.module_ab, hint="trajectory evaluation gate and grasp perturbation"
         )
@@ -149,6 +177,9 @@ class MemoryPanel:
     def __init__(self, server: viser.ViserServer, controls: Controls):
         gui = server.gui
         self.summary = gui.add_markdown("memory: not loaded")
+        self.thumbs = gui.add_image(
+            np.full((56, 56, 3), 225, np.uint8), label="success images", format="jpeg", visible=False
+        )
         self.progress = gui.add_progress_bar(0.0, animated=False, visible=False)
         self.buttons = gui.add_button_group("Memory", ("Warm up", "Clear", "Reload"))
         actions = {
@@ -158,8 +189,13 @@ class MemoryPanel:
         }
         self.buttons.on_click(lambda event: actions[event.target.value]())
 
-    def show(self, text: str) -> None:
+    def show(self, text: str, images: np.ndarray | None = None) -> None:
         self.summary.content = text
+        strip = thumbnails(images) if images is not None else None
+        self.thumbs.visible = strip is not None
+        if strip is not None:
+            self.thumbs.image = strip
+            self.thumbs.label = f"success images ({len(images)}; up to 8 shown)"
 
     def show_progress(self, done: int, total: int, text: str) -> None:
         self.progress.visible = done < total
@@ -178,4 +214,71 @@ class RecordingPanel:
             self.text.content = "No recording yet."
         else:
             note = " (kept only if the episode fails)" if mode == "failures" else ""
-            self.text.content = f"Rerun file{note}:\n\n`{path}`\n\nReplay: `vla-sct replay {path}`"
+            self.text.content = (
+                f"Rerun file{note}:\n\n{wrap_path(path)}\n\nReplay: {wrap_path(f'vla-sct replay {path}')}"
+            )
+
+
+def wrap_path(text: str) -> str:
+    """Code that wraps anywhere (a long path must not run out of the narrow panel)."""
+    escaped = text.replace("&", "&amp;").replace("<", "&lt;")
+    return f'<code style="overflow-wrap:anywhere;white-space:pre-wrap">{escaped}</code>'
+
+
+class TimelinePanel:
+    """The current run's timeline (page steps; 0 = the reset frame), a jump-to-event list and the
+    event log, newest first. Input goes to `Controls.request_scrub`; `AppView` writes the rest."""
+
+    NONE = "(jump to an event)"
+
+    def __init__(self, server: viser.ViserServer, controls: Controls):
+        gui = server.gui
+        self.slider = gui.add_slider(
+            "Timeline",
+            min=0,
+            max=1,
+            step=1,
+            initial_value=0,
+            disabled=True,
+            hint="scrub the current run (from its records; the simulation is not touched)",
+        )
+        self.jump = gui.add_dropdown("Go to event", (self.NONE,))
+        self.log = gui.add_html(render_log([]))
+        self._targets: dict[str, int] = {}
+        self._muted = False
+        self.slider.on_update(lambda _: self._muted or controls.request_scrub(int(self.slider.value)))
+
+        def jump(_) -> None:
+            if not self._muted and self.jump.value in self._targets:
+                controls.request_scrub(self._targets[self.jump.value])
+
+        self.jump.on_update(jump)
+
+    def show(self, steps: int, at: int) -> None:
+        self._muted = True
+        try:
+            if self.slider.max != max(1, steps):
+                self.slider.max = max(1, steps)
+            self.slider.disabled = steps == 0
+            if self.slider.value != at:
+                self.slider.value = at
+        finally:
+            self._muted = False
+
+    def show_log(self, lines: list[LogLine], cursor: int | None = None) -> None:
+        self.log.content = render_log(lines, cursor)
+        targets: dict[str, int] = {}
+        for line in reversed(lines):
+            if line.step:
+                label, n = line.label(), 2
+                while label in targets:
+                    label, n = f"{line.label()} ({n})", n + 1
+                targets[label] = line.step
+        if list(targets) != list(self._targets):
+            self._muted = True
+            try:
+                self._targets = targets
+                self.jump.options = (self.NONE, *targets)
+                self.jump.value = self.NONE
+            finally:
+                self._muted = False

@@ -25,8 +25,12 @@ POLICY_ARROW = (120, 120, 120)
 LWME_ARROW = (44, 160, 44)
 
 # Arrows show a translation action (in [-1, 1] units) scaled to this many metres per unit, so a
-# full-scale action is visible at table scale.
-ARROW_METRES_PER_UNIT = 0.12
+# full-scale action is visible at table scale; they start this far above the gripper, so the
+# fingers do not hide them.
+ARROW_METRES_PER_UNIT = 0.2
+ARROW_LIFT = np.array([0.0, 0.0, 0.09], np.float32)
+# The gate label floats above its dot, off the perturbed segment it marks.
+GATE_LABEL_OFFSET = (0.0, 0.0, 0.06)
 
 
 def camera_pose(
@@ -65,7 +69,11 @@ def segments(points: np.ndarray) -> np.ndarray:
 
 
 def segment_colors(perturbed: np.ndarray, n_points: int) -> np.ndarray:
-    """Per-segment colours (N-1, 2, 3): a segment is perturbed when the step ending it was."""
+    """Per-segment colours (N-1, 2, 3): a segment is perturbed when the step ending it was.
+
+    Always per-vertex, even for one segment: viser's client switches a line's material between a
+    uniform colour (a (3,) array) and vertex colours without recompiling its shader, so a path
+    created with one colour and later given per-segment colours drew white until a reload."""
     flags = np.asarray(perturbed, dtype=bool).reshape(-1)[1:n_points]
     colors = np.where(flags[:, None], np.array(PERTURBED), np.array(EXECUTED)).astype(np.uint8)
     if len(colors) == 0:
@@ -137,11 +145,17 @@ class SceneView:
     def _add_overlays(self) -> None:
         scene = self.server.scene
         empty = segments(np.zeros((1, 3)))
-        self.previous = scene.add_line_segments("/sct/previous_path", empty, PREVIOUS, thickness=0.005)
+        # The previous run is drawn wider, under the current one: where both runs agree it shows
+        # as a purple border around the blue path; where they part, on its own.
+        self.previous = scene.add_line_segments("/sct/previous_path", empty, PREVIOUS, thickness=0.02)
         self.bare = scene.add_line_segments("/sct/bare_path", empty, BARE, thickness=0.005)
-        self.executed = scene.add_line_segments("/sct/executed_path", empty, EXECUTED, thickness=0.008)
-        self.gate_marker = scene.add_icosphere("/sct/gate_open", radius=0.015, color=GATE, visible=False)
-        self.gate_label = scene.add_label("/sct/gate_open/label", "gate opened", visible=False)
+        self.executed = scene.add_line_segments(
+            "/sct/executed_path", empty, segment_colors(np.zeros(1, bool), 1), thickness=0.008
+        )
+        self.gate_marker = scene.add_icosphere("/sct/gate_open", radius=0.01, color=GATE, visible=False)
+        self.gate_label = scene.add_label(
+            "/sct/gate_open/label", "gate opened", position=GATE_LABEL_OFFSET, visible=False
+        )
         self.arrows = scene.add_arrows(
             "/sct/actions",
             np.zeros((2, 2, 3), np.float32),
@@ -183,6 +197,7 @@ class SceneView:
         self.previous.visible = True
 
     def mark_gate(self, position: np.ndarray | None, step: int = -1) -> None:
+        """The red dot where the gate opened; `step` is the page's (1-based) step."""
         visible = position is not None
         if visible:
             self.gate_marker.position = tuple(np.asarray(position, dtype=float))
@@ -195,7 +210,7 @@ class SceneView:
         if mean is None:
             self.arrows.visible = False
             return
-        start = np.asarray(eef_pos, dtype=np.float32)
+        start = np.asarray(eef_pos, dtype=np.float32) + ARROW_LIFT
         ends = [start + ARROW_METRES_PER_UNIT * np.asarray(a[:3], dtype=np.float32) for a in (original, mean)]
         self.arrows.points = np.stack([np.stack([start, end]) for end in ends]).astype(np.float32)
         self.arrows.visible = True

@@ -23,7 +23,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from app.view import AppView
-from sct_core.config import SCTConfig, replace_path
+from sct_core.config import TUNABLES, SCTConfig, get_path, replace_path
 from sct_core.memory import ExperienceMemory
 from sct_core.records import PROTOCOLS, EpisodeResult, StepRecord
 from sct_core.runner import Episode
@@ -64,6 +64,12 @@ class SessionOptions:
         return self.spec.memory or default_memory_path(self.spec.env, suite)
 
 
+# How the event log names a knob: its slider's label, or the module switch.
+KNOB_LABELS = {"module_ab": "module A+B", "module_c": "module C"} | {
+    t.path: t.label for t in TUNABLES.values()
+}
+
+
 def on_worker(method):
     """Run the method on the session's worker thread and wait for its result (or exception)."""
 
@@ -85,7 +91,8 @@ class Session:
         self.episode: Episode | None = None
         self.memory = ExperienceMemory()
         self.memory_path = Path()
-        self.playing = False
+        self._playing = False
+        self.pause_on: set[str] = set()  # log-line kinds that pause playback ("gate", "stop", "goal")
         self.speed = 20.0  # steps per second; 0 = as fast as possible
         self.steps_run = 0
         self._lock = threading.RLock()
@@ -96,6 +103,18 @@ class Session:
 
     def attach(self, view: AppView) -> None:
         self.view = view
+        view.show_config(self.config)
+
+    @property
+    def playing(self) -> bool:
+        return self._playing
+
+    @playing.setter
+    def playing(self, value: bool) -> None:
+        changed = bool(value) != self._playing
+        self._playing = bool(value)
+        if changed and self.view is not None:
+            self.view.show_playing(self._playing)
 
     @property
     def record_mode(self) -> str:
@@ -137,12 +156,25 @@ class Session:
     def step(self) -> StepRecord | None:
         """One control step of the current episode (None when it is finished)."""
         with self._lock:
-            if self.episode is None or self.episode.done:
+            if self.episode is None:
+                return None
+            if self.episode.done:
+                self.view.show_note(
+                    f"The episode has ended ({self.episode.result.outcome} after "
+                    f"{self.episode.result.steps} steps): Step does nothing; press Reset, Re-run or Play."
+                )
                 return None
             record = self.episode.step()
             self.steps_run += 1
+            paused_by = self.pause_on & self.view.new_kinds
             if self.episode.done:
                 self._finish()
+            elif paused_by and self.playing:
+                self.playing = False
+                self.view.flush(plots=True)
+                self.view.show_note(
+                    f"Paused at step {record.step + 1}: {', '.join(sorted(paused_by))} event."
+                )
             elif not self.playing:
                 self.view.flush(plots=True)  # a single step is always shown at once
             return record
@@ -165,23 +197,39 @@ class Session:
         """Switch suite / task / initial state / seed / protocol and start that episode paused."""
         with self._lock:
             new = dataclasses.replace(self.choice, **changes)
-            if "task_id" in changes or "suite" in changes:
-                new = dataclasses.replace(new, init_state=0) if "init_state" not in changes else new
             suite_changed = new.suite != self.choice.suite
+            if suite_changed and "task_id" not in changes:
+                new = dataclasses.replace(new, task_id=0)  # another suite starts at its first task
+            if (suite_changed or new.task_id != self.choice.task_id) and "init_state" not in changes:
+                new = dataclasses.replace(new, init_state=0)
+            task_changed = suite_changed or new.task_id != self.choice.task_id
             self.choice = new
             self.playing = False
             if suite_changed:
                 self.open()
             else:
+                if task_changed:
+                    self._show_memory("")
                 self.start_episode()
+            if task_changed and self.options.warmup_episodes > 0 and self.needs_warm_up():
+                self.warm_up()  # as on start: a task without success images gets them first
 
     def set_param(self, path: str, value: object) -> SCTConfig:
         """Change one SCT knob (dotted config path); the controller uses it from the next step."""
         with self._lock:
+            old = get_path(self.config, path)
             self.config = replace_path(self.config, path, value)
             if self.stack is not None:
                 self.stack.controller.update_config(self.config)
+            new = get_path(self.config, path)
+            if self.view is not None:
+                label = KNOB_LABELS.get(path, path)
+                self.view.show_config(self.config, (label, old, new) if new != old else None)
             return self.config
+
+    def set_pause_on(self, kind: str, on: bool) -> None:
+        """Pause playback at a step whose log has a line of this kind ("gate", "stop", "goal")."""
+        (self.pause_on.add if on else self.pause_on.discard)(kind)
 
     @on_worker
     def warm_up(self, episodes: int | None = None) -> int:
@@ -196,23 +244,26 @@ class Session:
             def progress(done: int, total: int) -> None:
                 bar.n = done
                 bar.refresh()
-                text = f"warming up: episode {done + 1}/{total}…" if done < total else ""
-                self.view.show_progress(done, total, text)
+                self.view.show_warm_up(done, total, task.key)
 
-            added, successes, total = run_warmup(
-                self.stack,
-                task,
-                n,
-                exclude=(self.choice.init_state,),
-                base_seed=self.choice.seed,
-                on_episode=progress,
-            )
+            try:
+                added, successes, total = run_warmup(
+                    self.stack,
+                    task,
+                    n,
+                    exclude=(self.choice.init_state,),
+                    base_seed=self.choice.seed,
+                    on_episode=progress,
+                )
+            finally:
+                self.view.show_warm_up(n, n, task.key)  # Play / Step back on, even after an error
             bar.close()
             self.memory.merge(added)
             note = f"warm-up: {successes}/{total} bare episodes succeeded"
             if successes:
                 self.memory.save(self.memory_path)
                 note += "; saved"
+            self.view.show_warm_up_result(f"{note} ({task.key})")
             self.stack.controller.set_memory(self.memory)
             self._show_memory(note)
             self.start_episode()  # the env was used by the warm-up: begin the chosen episode again
@@ -266,6 +317,11 @@ class Session:
             self.playing = True
 
         self._submit(go)
+
+    def request_scrub(self, step: int) -> None:
+        """Show page step `step` of the current run from its records (pauses playing)."""
+        self.playing = False
+        self._submit(lambda: self.view.show_at(step))
 
     def request_choice(self, **changes) -> None:
         self._submit(lambda: self.choose(**changes))

@@ -1,5 +1,7 @@
-"""`AppView`: the page's `EpisodeObserver`. It turns each `StepRecord` into scene, gauge, image and
-plot updates, and nothing else (no physics, no policy)."""
+"""`AppView`: the page's `EpisodeObserver` and the only code that writes widgets. It turns each
+`StepRecord` into scene, gauge, image, plot and event-log updates, keeps the run's records so the
+timeline can show any earlier step again (from the records alone: the simulation is never
+touched), and shows what the session reports (state, knobs, memory, warm-up)."""
 
 from __future__ import annotations
 
@@ -10,9 +12,13 @@ from pathlib import Path
 
 import viser
 
+from app.events import LogLine, knob_line, record_lines
+from app.gauges import Thresholds
 from app.history import History
+from app.images import not_checked
 from app.layout import Page
 from app.scene import SceneView
+from sct_core.config import SCTConfig
 from sct_core.envs.base import TaskSpec
 from sct_core.memory import ExperienceMemory
 from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
@@ -44,9 +50,10 @@ class Throttle:
 
 LEGEND = (
     "<small>3-D: executed path <b style='color:#1f77b4'>blue</b> (perturbed steps "
-    "<b style='color:#ff7f0e'>orange</b>), bare policy <b style='color:#969696'>grey</b>, previous run "
-    "<b style='color:#9467bd'>purple</b>, gate opened <b style='color:#d62728'>red dot</b>; arrows: policy "
-    "action grey, LWME mean <b style='color:#2ca02c'>green</b></small>"
+    "<b style='color:#ff7f0e'>orange</b>), bare policy estimate <b style='color:#969696'>grey</b> "
+    "(executed minus the perturbation, not a run), previous run <b style='color:#9467bd'>purple</b> "
+    "(wider, underneath), gate opened <b style='color:#d62728'>red dot</b>; arrows above the "
+    "gripper: policy action grey, LWME mean <b style='color:#2ca02c'>green</b></small>"
 )
 
 
@@ -62,13 +69,41 @@ def outcome_line(result: EpisodeResult) -> str:
     )
 
 
+def episode_state(playing: bool, result: EpisodeResult | None) -> tuple[str, str]:
+    """(text, colour) of the episode-state badge: playing / paused / finished: ..."""
+    if result is not None:
+        if result.outcome == "error":
+            return "finished: error", "#7f7f7f"
+        how = "self-stopped, " if result.self_stopped else ""
+        colour = "#2ca02c" if result.outcome == "success" else "#d62728"
+        return f"finished: {how}{result.outcome} after {result.steps} steps", colour
+    return ("playing", "#1f77b4") if playing else ("paused", "#7f7f7f")
+
+
+def modules_of(cfg: SCTConfig) -> str:
+    return {(True, True): "all", (True, False): "ab", (False, True): "c"}.get(
+        (cfg.module_ab, cfg.module_c), "none"
+    )
+
+
 def memory_summary(memory: ExperienceMemory, key: str, path: Path) -> str:
     steps, images = memory.num_steps(key), memory.num_images(key)
     note = "" if images else " — empty: press **Warm up**"
     return (
         f"**Memory** for `{key}`: {steps} success steps, {images} success images{note}  \n"
-        f"{len(memory.tasks())} task(s) in `{path}`"
+        f"{len(memory.tasks())} task(s) in {path}"
     )
+
+
+def score_note(history: History, cfg: SCTConfig | None) -> str:
+    """Whether the trajectory scores are still to come, final, or live."""
+    window = cfg.window if cfg is not None else None
+    if history.scored_step is None:
+        return f"scores once the {window}-step window is full" if window else ""
+    at = history.scored_step + 1
+    if cfg is not None and cfg.reevaluate == "sliding":
+        return f"scored from step {at}, re-scored every step"
+    return f"scored at step {at} (window {window}); the scores are final"
 
 
 class AppView:
@@ -86,12 +121,21 @@ class AppView:
         self.page = page
         self.scene = SceneView(server)
         self.history = History()
+        self.records: list[StepRecord] = []  # the current run's, for the timeline
         self.meta: EpisodeMeta | None = None
+        self.result: EpisodeResult | None = None
+        self.config: SCTConfig | None = None  # the session's current knobs
+        self.playing = False
+        self.cursor: int | None = None  # the timeline's page step; None: follow the latest
+        self.log: list[LogLine] = []
+        self.new_kinds: frozenset[str] = frozenset()  # kinds of the lines the last step added
+        self._seen: set[str] = set()
         self.max_steps = 1
         self.headline = "no episode yet"
         self._scene_due: StepRecord | None = None  # the latest step not yet in the 3-D scene
         self._gui_due: StepRecord | None = None  # ... not yet in the gauges and images
         self._plots_due = False
+        self._log_due = False
         self._throttles = {
             "scene": Throttle(math.inf),
             "gui": Throttle(GUI_INTERVAL_S),
@@ -112,25 +156,37 @@ class AppView:
         scene, frame = meta.scene, meta.initial
         self.max_steps = int(meta.task.max_steps)
         self.history = History()
+        self.records = []
+        self.result = None
+        self.cursor = None
+        self.log = [line for line in self.log if line.kind == "warm-up"][-4:]
+        self._seen = set()
+        self.new_kinds = frozenset()
         self._scene_due = self._gui_due = None
         self._plots_due = False
         if not self.scene.ensure_model(scene, frame.body_xpos, frame.body_xquat):
             self.scene.clear_overlays()
         self.headline = f"{meta.suite} task {meta.task.task_id} · init {meta.init_state} · seed {meta.seed}"
-        self.page.title.content = (
-            f"**{meta.task.instruction}**  \n{self.headline} · {meta.protocol} · modules {meta.modules}  \n"
-            f"{LEGEND}"
-        )
-        self.page.outcome.content = ""
+        self._show_title()
+        self.page.outcome.content = " "
         self.page.gauges.clear("press Play or Step")
         self.page.plots.update(self.history)
-        self.page.images.update({name: frame.images[name] for name in scene.camera_names[:1]}, None)
+        self._show_frame_images()
         self.scene.update_bodies(frame.body_xpos, frame.body_xquat)
+        self._show_state()
+        self._show_timeline()
+        self._show_log()
 
     def on_step(self, record: StepRecord) -> None:
         self.history.add(record)
+        self.records.append(record)
+        lines = record_lines(record, self._seen)
+        self.log.extend(lines)
+        self.new_kinds = frozenset(line.kind for line in lines)
+        self.cursor = None  # the run moved on: the timeline follows it again
         self._scene_due = self._gui_due = record
         self._plots_due = True
+        self._log_due = self._log_due or bool(lines)
         now = self.clock()
         self._draw(*(self._throttles[part].ready(now) for part in ("scene", "gui", "plots")))
 
@@ -143,26 +199,126 @@ class AppView:
         if scene and self._scene_due is not None:
             record, self._scene_due = self._scene_due, None
             with self.server.atomic():
-                self.scene.update_bodies(record.body_xpos, record.body_xquat)
-                self.scene.update_paths(self.history.path(), self.history.bare_path(), self.history.perturbed)
-                self.scene.mark_gate(self.history.gate_open_pos, self.history.gate_open_step or 0)
-                self.scene.show_actions(
-                    record.eef_pos, record.original_action, record.lwme.mean if record.lwme else None
-                )
+                self._draw_scene(record, self.history)
         if gui and self._gui_due is not None:
             record, self._gui_due = self._gui_due, None
             with self.server.atomic():
-                self.page.gauges.update(record, self.max_steps, self.history.gate_open_step)
-                self.page.images.update(record.images, record.termination)
+                self._draw_gui(record, self.history, live=True)
+                self._show_timeline()
+                if self._log_due:
+                    self._log_due = False
+                    self._show_log()
         if plots and self._plots_due:
             self._plots_due = False
             self.page.plots.update(self.history)
 
+    def _draw_scene(self, record: StepRecord, history: History) -> None:
+        self.scene.update_bodies(record.body_xpos, record.body_xquat)
+        self.scene.update_paths(history.path(), history.bare_path(), history.perturbed)
+        gate = history.gate_open_step
+        self.scene.mark_gate(history.gate_open_pos, (gate or 0) + 1)
+        self.scene.show_actions(
+            record.eef_pos, record.original_action, record.lwme.mean if record.lwme else None
+        )
+
+    def _draw_gui(self, record: StepRecord, history: History, live: bool) -> None:
+        """Gauges and images of `record`. Live (the latest step): against the current knobs, so
+        a knob moved while paused shows at once; a past step: against its own recorded values."""
+        cfg = self.config
+        thresholds = Thresholds.of(record)
+        if cfg is not None:
+            weights = tuple(float(w) for w in cfg.trajectory.weights)
+            thresholds = Thresholds(thresholds.quality, thresholds.tau, weights)
+            if live:
+                thresholds = Thresholds(float(cfg.quality_threshold), float(cfg.tau), weights)
+        gate = history.gate_open_step
+        self.page.gauges.update(
+            record, self.max_steps, None if gate is None else gate + 1, thresholds, score_note(history, cfg)
+        )
+        reason = not_checked(cfg.module_c, cfg.min_steps_before_stop) if cfg else ("not checking", "no check")
+        self.page.images.update(record.images, record.termination, reason)
+
     def on_episode_end(self, result: EpisodeResult) -> None:
+        self.result = result
+        self.log.append(
+            LogLine(result.steps, f"episode ended: {outcome_line(result).replace('**', '')}", "outcome")
+        )
+        self._log_due = True
         self.flush(plots=True)
+        self._show_log()
         self.page.outcome.content = outcome_line(result)
+        self._show_state()
+
+    # -- the timeline: any step of the current run, from its records ---------------------------
+
+    def show_at(self, step: int) -> None:
+        """Show page step `step` (0: the reset frame) of the current run: scene, paths so far,
+        gauges, camera and nearest memories, events and the plot cursor, from the stored records."""
+        n = len(self.records)
+        step = max(0, min(int(step), n))
+        self.cursor = None if step == n else step
+        history = History.of(self.records[:step])
+        with self.server.atomic():
+            if step == 0:
+                frame = self.meta.initial
+                self.scene.clear_overlays()
+                self.scene.update_bodies(frame.body_xpos, frame.body_xquat)
+                self.page.gauges.clear("step 0: the scene after the reset")
+                self._show_frame_images()
+            else:
+                record = self.records[step - 1]
+                self._draw_scene(record, history)
+                self._draw_gui(record, history, live=step == n)
+        self._show_timeline()
+        self._show_log()
+        self.page.plots.update(self.history, self.cursor)
+
+    def _show_timeline(self) -> None:
+        n = len(self.records)
+        self.page.timeline.show(n, n if self.cursor is None else self.cursor)
+
+    def _show_log(self) -> None:
+        self.page.timeline.show_log(self.log, self.cursor)
 
     # -- what the session reports ---------------------------------------------------------------
+
+    def show_playing(self, playing: bool) -> None:
+        self.playing = playing
+        self._show_state()
+
+    def _show_state(self) -> None:
+        text, colour = episode_state(self.playing, self.result)
+        if self.cursor is not None and self.result is None and not self.playing:
+            text += f" · viewing step {self.cursor} of {len(self.records)}"
+        self.page.state.content = (
+            f'<div style="padding:0 1em 0 0.75em"><span style="display:inline-block;padding:1px 8px;'
+            f'border-radius:8px;background:{colour};color:white;font-size:0.85em">{text}</span></div>'
+        )
+
+    def show_config(self, config: SCTConfig, change: tuple[str, object, object] | None = None) -> None:
+        """The session's knobs changed (or were set): header, gauges' thresholds and the log now."""
+        self.config = config
+        if change is not None:
+            step = len(self.records)
+            self.log.append(knob_line(step, *change))
+            self._show_log()
+        if self.meta is not None:
+            self._show_title()
+        if self.records and self.cursor is None:
+            with self.server.atomic():
+                self._draw_gui(self.records[-1], self.history, live=True)
+
+    def _show_title(self) -> None:
+        meta = self.meta
+        modules = modules_of(self.config) if self.config is not None else meta.modules
+        self.page.title.content = (
+            f"**{meta.task.instruction}**  \n{self.headline} · {meta.protocol} · modules {modules}  \n"
+            f"{LEGEND}"
+        )
+
+    def _show_frame_images(self) -> None:
+        frame, scene = self.meta.initial, self.meta.scene
+        self.page.images.update({name: frame.images[name] for name in scene.camera_names[:1]}, None)
 
     def show_choice(self, tasks: list[TaskSpec], choice, num_init_states: int) -> None:
         c = choice
@@ -175,10 +331,25 @@ class AppView:
 
     def show_memory(self, memory: ExperienceMemory, key: str, path: Path, note: str = "") -> None:
         text = memory_summary(memory, key, path)
-        self.page.memory.show(text + (f"  \n_{note}_" if note else ""))
+        self.page.memory.show(text + (f"  \n_{note}_" if note else ""), memory.success_images(key))
 
-    def show_progress(self, done: int, total: int, text: str) -> None:
+    def show_warm_up(self, done: int, total: int, task_key: str) -> None:
+        """Warm-up progress: `done` of `total` episodes finished (Play/Step are off meanwhile)."""
+        running = done < total
+        text = f"warming up `{task_key}`: episode {done + 1}/{total}…" if running else ""
         self.page.memory.show_progress(done, total, text)
+        self.page.episode.show_busy(text if running else None, 100.0 * done / max(1, total))
+        if running:
+            self.log.append(LogLine(0, f"warm-up of {task_key}: episode {done + 1}/{total}", "warm-up"))
+            self._show_log()
+
+    def show_warm_up_result(self, text: str) -> None:
+        self.log.append(LogLine(0, text, "warm-up"))
+        self._show_log()
+
+    def show_note(self, text: str) -> None:
+        """A one-line message under the gauges (e.g. why a press did nothing)."""
+        self.page.outcome.content = text
 
     def show_error(self, message: str) -> None:
         self.page.outcome.content = f"**error:** {message}"
@@ -186,5 +357,12 @@ class AppView:
     # -- extras ---------------------------------------------------------------------------------
 
     def show_previous_run(self) -> None:
-        """Keep this run's path on screen as the comparison for the next (re-)run."""
+        """Keep this run's path and outcome on screen as the comparison for the next (re-)run."""
         self.scene.show_previous(self.history.path() if len(self.history) else None)
+        if self.result is not None:
+            text = outcome_line(self.result)
+        elif self.records:
+            text = f"stopped by the re-run at step {len(self.records)}"
+        else:
+            text = ""
+        self.page.previous.content = f"<small>previous run (purple): {text}</small>" if text else " "

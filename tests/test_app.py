@@ -6,6 +6,7 @@ real embedded benchmark, scripted policy, SCT controller and runner.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -13,12 +14,13 @@ import numpy as np
 import pytest
 import viser
 
-from app.gauges import BAD, GOOD, NEUTRAL, badges, gauge_rows, render_html
+from app.events import knob_line, record_lines, render_log
+from app.gauges import BAD, GOOD, NEUTRAL, Thresholds, badges, gauge_rows, render_html
 from app.history import History
-from app.images import ImagesView, fit
-from app.plots import plot_data
+from app.images import ImagesView, fit, not_checked, thumbnails
+from app.plots import plot_data, with_cursor
 from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, segment_colors, segments
-from app.view import AppView, Throttle
+from app.view import AppView, Throttle, episode_state
 from sct_core.envs.base import SceneInfo
 from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
 from sct_core.trajectory import TrajectoryScores
@@ -103,7 +105,7 @@ def test_segment_colors_mark_the_steps_that_were_perturbed():
     assert [tuple(x) for x in c[:, 0]] == [EXECUTED, PERTURBED, PERTURBED, EXECUTED]
 
 
-def test_gauges_compare_each_score_with_its_threshold():
+def test_gauges_colour_only_what_is_compared():
     rec = make_record(
         mujoco.MjData(mujoco.MjModel.from_xml_string(XML)),
         9,
@@ -113,13 +115,21 @@ def test_gauges_compare_each_score_with_its_threshold():
         q=0.75,
     )
     rows = {g.label: g for g in gauge_rows(rec, max_steps=220)}
-    assert rows["efficiency"].color == GOOD and rows["stability"].color == BAD
-    assert rows["smoothness"].color == GOOD  # equal to the threshold is not below it
-    assert rows["quality"].color == BAD and rows["quality"].text == "0.717 / 0.75"
-    # S_max above tau means stop: shown on the red side
-    assert rows["S_max vs τ"].color == BAD and rows["S_max vs τ"].threshold == 0.97
+    # the sub-scores are not compared with anything: neutral, no tick, labelled with their weight
+    for name in ("efficiency", "stability", "smoothness"):
+        g = rows[f"{name} ×0.33"]
+        assert g.color == NEUTRAL and g.threshold is None
+    assert rows["efficiency ×0.33"].text == "0.900"
+    assert rows["quality"].color == BAD and rows["quality"].text == "0.717 / 0.750"
+    # S_max above tau means stop: shown on the red side, with the stop event's four digits
+    assert rows["S_max vs τ"].color == BAD and rows["S_max vs τ"].text == "0.9800 / 0.9700"
     assert rows["LWME n_eff"].value == 3.5 and rows["LWME n_eff"].color == NEUTRAL
     assert rows["step"].text == "10 / 220" and math.isclose(rows["step"].fraction, 10 / 220)
+    # the current knobs instead of the recorded ones (a knob moved while paused), other weights
+    rows = {g.label: g for g in gauge_rows(rec, 220, Thresholds(0.7, 0.99, (2.0, 1.0, 1.0)))}
+    assert rows["quality"].color == GOOD and rows["quality"].text == "0.717 / 0.700"
+    assert rows["S_max vs τ"].color == GOOD and rows["S_max vs τ"].threshold == 0.99
+    assert "efficiency ×0.50" in rows and "stability ×0.25" in rows
 
 
 def test_gauges_before_the_window_is_full_show_unknowns():
@@ -128,10 +138,52 @@ def test_gauges_before_the_window_is_full_show_unknowns():
     assert math.isnan(rows["quality"].value) and rows["quality"].fraction == 0.0
     assert rows["quality"].color == NEUTRAL and rows["S_max vs τ"].text == "— / —"
     text = [t for t, _ in badges(rec)]
-    assert "gate closed" in text and "running" in text
-    assert badges(rec, gate_opened_at=23)[0][0] == "gate closed (was open from step 23)"
+    assert text == ["gate closed"]  # no "running": the episode state is its own badge
+    assert badges(rec, gate_opened_at=24)[0][0] == "gate closed (was open from step 24)"
     html = render_html(gauge_rows(rec, 100), badges(rec), "a <b> note")
     assert "a &lt;b&gt; note" in html  # escaped
+
+
+def test_event_lines_use_the_records_words_once_and_page_steps(model_data):
+    _, d = model_data
+    seen: set[str] = set()
+    rec = dataclasses.replace(
+        make_record(d, 23),
+        events=(
+            "config changed: tau: 0.98 -> 0.95",
+            "gate opened (quality 0.673 < 0.750)",
+            "perturbation applied",
+        ),
+    )
+    lines = record_lines(rec, seen)
+    # step 23 (0-based) is the page's step 24; the knob was logged when it moved, not again here
+    assert [(x.step, x.text, x.kind) for x in lines] == [
+        (24, "gate opened (quality 0.673 < 0.750)", "gate"),
+        (24, "perturbation applied (first perturbed step)", "step"),
+    ]
+    again = dataclasses.replace(make_record(d, 24), events=("perturbation applied", "goal holds"))
+    assert [x.text for x in record_lines(again, seen)] == ["goal first holds"]
+    assert [x.kind for x in record_lines(again, seen)] == []  # both repeat: logged once
+    stop = dataclasses.replace(make_record(d, 60), events=("stop issued (S_max 0.9803 > tau 0.9800)",))
+    assert record_lines(stop, seen)[0].kind == "stop"
+    knob = knob_line(30, "tau (stop threshold)", 0.98, 0.95)
+    assert knob.text == "knob tau (stop threshold) 0.98 -> 0.95 (applies from the next step)"
+    html = render_log([*lines, knob], cursor=24)
+    assert html.index("knob tau") < html.index("gate opened")  # newest first
+    assert "#bbbbbb" in html  # the knob line lies after the timeline cursor: greyed
+    assert "no events yet" in render_log([])
+
+
+def test_episode_state_badge_says_playing_paused_or_how_it_finished():
+    from sct_core.records import EpisodeResult
+
+    assert episode_state(True, None)[0] == "playing" and episode_state(False, None)[0] == "paused"
+    result = EpisodeResult(
+        "e", "embedded", "spatial", 0, 0, 0, "self-stop", "all", "success", 105, True, False, True, 4, 1.0
+    )
+    assert episode_state(False, result)[0] == "finished: self-stopped, success after 105 steps"
+    failure = dataclasses.replace(result, outcome="failure", self_stopped=False, steps=220)
+    assert episode_state(True, failure) == ("finished: failure after 220 steps", "#d62728")
 
 
 def test_history_series_have_gaps_where_nothing_was_computed(model_data):
@@ -157,6 +209,15 @@ def test_plot_data_never_sends_fewer_than_two_points():
     assert x.tolist() == [4.0, 5.0] and y[0] == 0.5 and np.isnan(y[1])
     x, y = plot_data(np.arange(3.0), np.ones(3))
     assert len(x) == 3 and y.tolist() == [1.0, 1.0, 1.0]
+
+
+def test_plot_cursor_is_a_vertical_line_at_the_step():
+    x, (y, cursor) = with_cursor(np.array([1.0, 2.0, 3.0]), (np.array([0.1, 0.2, 0.3]),), 2, 0.0, 1.0)
+    assert x.tolist() == [1.0, 2.0, 2.0, 2.0, 3.0]  # the step repeated: a vertical segment
+    assert y.tolist() == [0.1, 0.2, 0.2, 0.2, 0.3]  # the series runs on through it
+    assert np.isnan(cursor[[0, 1, 4]]).all() and cursor[2:4].tolist() == [0.0, 1.0]
+    x, (y, cursor) = with_cursor(np.array([1.0, 2.0]), (np.array([0.1, 0.2]),), None, 0.0, 1.0)
+    assert x.tolist() == [1.0, 2.0] and np.isnan(cursor).all()
 
 
 def test_fit_resizes_and_accepts_grayscale():
@@ -191,6 +252,9 @@ def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     assert view.ensure_model(scene_info(m), d.xpos, d.xquat)
     assert not view.ensure_model(scene_info(m), d.xpos, d.xquat)
     assert view.mujoco is not None and not view.mujoco.camera_tracking_enabled
+    # per-vertex colours from the start: viser's client does not recompile a line's shader when
+    # a uniform colour becomes vertex colours (the path then drew white until a reload)
+    assert view.executed.colors.shape == (1, 2, 3)
     path = np.array([[0, 0, 0.3], [0.1, 0, 0.3], [0.2, 0.1, 0.3]])
     view.update_paths(path, path * 0.5, np.array([False, True, False]))
     np.testing.assert_allclose(view.executed.points, segments(path))
@@ -199,7 +263,8 @@ def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     assert view.gate_marker.visible and view.gate_label.text == "gate opened (step 1)"
     view.show_actions(path[-1], np.r_[1.0, 0, 0, 0, 0, 0, -1], np.r_[0, 1.0, 0, 0, 0, 0, -1])
     assert view.arrows.visible
-    np.testing.assert_allclose(view.arrows.points[1, 1] - view.arrows.points[1, 0], [0, 0.12, 0], atol=1e-6)
+    np.testing.assert_allclose(view.arrows.points[1, 1] - view.arrows.points[1, 0], [0, 0.2, 0], atol=1e-6)
+    assert view.arrows.points[0, 0, 2] > path[-1, 2] + 0.05  # above the gripper, not inside it
     view.show_actions(path[-1], np.zeros(7), None)
     assert not view.arrows.visible
     # a different model (another suite) rebuilds the scene; the groups the scene hides are hidden
@@ -220,12 +285,19 @@ def test_images_composite_camera_and_top_matches(server):
     assert img[50, 224 + 50, 0] == 10 and img[50, 336 + 50, 0] == 20 and img[112 + 50, 224 + 50, 0] == 30
     assert "#1 memory 4: S = 0.9900 (above τ)" in view.caption.content
     assert "#3 memory 7: S = 0.9000 (below τ)" in view.caption.content
-    view.update({"agentview": np.zeros((224, 224, 3), np.uint8)}, None)
-    assert "module C is off" in view.caption.content
+    # no check at this step: the page says which reason applies
+    view.update({"agentview": np.zeros((224, 224, 3), np.uint8)}, None, not_checked(False, 20))
+    assert view.caption.content == "Nearest success memories: module C (termination) is off."
     assert view.image.image[50, 224 + 50, 0] == 225  # grey tile: no match shown
-    # no memory for the task yet
+    view.update({}, None, not_checked(True, 20))
+    assert "checked from step 21 (min steps before stop 20)" in view.caption.content
+    # no memory for the task yet: never "S_max nan"
     view.update({}, TerminationDiagnostics(float("nan"), -1, 0.97))
-    assert "none stored" in view.caption.content
+    assert "no success image for this task" in view.caption.content
+    assert "nan" not in view.caption.content.lower()
+    strip = thumbnails(np.stack(top_images))
+    assert strip.shape == (56, 3 * 56, 3) and strip[5, 56 + 5, 0] == 20
+    assert thumbnails(np.zeros((0, 4, 4, 3), np.uint8)) is None
 
 
 def test_throttle_lets_one_call_through_per_interval():

@@ -206,11 +206,12 @@ class EpisodeRecorder:
         self._meta: dict = {}
         self._blueprint: rrb.Blueprint | None = None
         self._since_flush = 0
+        self._stepped = 0  # steps recorded in the current episode
         self._last_time = (0, 0.0)  # step and sim time of the last record
 
     def on_episode_start(self, meta: EpisodeMeta) -> None:
         if self._rec is not None:
-            self._close()  # the previous episode never ended: keep what it wrote
+            self._close(drop_empty=True)  # the previous episode never ended: keep what it wrote
         self.path = None
         if self.config.mode == "none":
             return
@@ -261,6 +262,7 @@ class EpisodeRecorder:
         self._rec = rec
         self._since_flush = 0
         self._last_time = (0, 0.0)
+        self._stepped = 0
         _OPEN.add(self)
 
     def _scene_for(self, model) -> SceneLogger:
@@ -281,6 +283,7 @@ class EpisodeRecorder:
                 self._buffer, record.step, record.sim_time, record.body_xpos, record.body_xquat
             )
         self._last_time = (record.step, record.sim_time)
+        self._stepped += 1
         self._since_flush += 1
         if self._since_flush >= self.config.flush_every:
             self._write()
@@ -310,8 +313,9 @@ class EpisodeRecorder:
         compact(path, self._blueprint, footer=self.config.footer)
 
     def close(self) -> None:
-        """Stop recording the current episode (keeping what was written)."""
-        self._close()
+        """Stop recording the current episode (keeping what was written; an episode that was
+        started but never stepped leaves no file)."""
+        self._close(drop_empty=True)
 
     def _write(self) -> None:
         """Send the buffered steps and wait until they are in the file."""
@@ -319,12 +323,16 @@ class EpisodeRecorder:
         self._rec.flush()
         self._since_flush = 0
 
-    def _close(self) -> None:
+    def _close(self, drop_empty: bool = False) -> None:
         if self._rec is not None:
             self._write()
             self._rec.disconnect()
             self._steps.close()
             _OPEN.discard(self)
+            if drop_empty and self._stepped == 0 and self.path is not None:
+                # started and abandoned before its first step (a reset, a switch, a warm-up)
+                self.path.unlink(missing_ok=True)
+                self.path = None
         self._rec = None
         self._steps = None
         self._scene = None

@@ -1,0 +1,100 @@
+"""The page's event log: what happened at which step, and why, in the words the controller and
+the runner put into each `StepRecord.events` (the same text the Rerun recording and
+`vla-sct replay --summary` carry), plus what only the page knows (knob changes, warm-up).
+
+Steps on the page are counted from 1: "step 24" is the 24th control step (`StepRecord.step` 23),
+so an episode that ends "after 91 steps" ends at step 91 (the Rerun timeline counts from 0).
+Pure helpers; `AppView` renders them.
+"""
+
+from __future__ import annotations
+
+import html
+from dataclasses import dataclass
+
+from sct_core.records import StepRecord
+
+# What can pause playback (the page's "Pause when" checkboxes), by the kind of its log line.
+PAUSE_KINDS = {"gate": "the gate opens", "stop": "a stop is issued", "goal": "the goal first holds"}
+KIND_COLOURS = {
+    "gate": "#d62728",
+    "stop": "#d62728",
+    "goal": "#2ca02c",
+    "knob": "#1f77b4",
+    "warm-up": "#7f7f7f",
+    "outcome": "#000000",
+    "step": "#444444",
+}
+# Lines repeated every step while their state lasts: the log keeps only the first.
+FIRST_ONLY = {
+    "perturbation applied": "perturbation applied (first perturbed step)",
+    "goal holds": "goal first holds",
+}
+
+
+def page_step(record: StepRecord) -> int:
+    """The step number the page shows for a record (1-based: the number of steps done)."""
+    return int(record.step) + 1
+
+
+@dataclass(frozen=True)
+class LogLine:
+    step: int  # page step (1-based); 0: before the first step
+    text: str
+    kind: str  # a key of KIND_COLOURS
+
+    def label(self) -> str:
+        return f"step {self.step}: {self.text}" if self.step else self.text
+
+
+def kind_of(text: str) -> str:
+    if text.startswith("gate opened"):
+        return "gate"
+    if text.startswith("stop issued"):
+        return "stop"
+    if text.startswith("goal"):
+        return "goal"
+    return "step"
+
+
+def record_lines(record: StepRecord, seen: set[str]) -> list[LogLine]:
+    """The log lines of one step. `seen` (updated) holds the repeated events already logged this
+    episode. The controller's "config changed: ..." is left out: the page logged the knob when
+    it moved (`knob_line`)."""
+    out = []
+    for text in record.events:
+        if text.startswith("config changed"):
+            continue
+        if text in FIRST_ONLY:
+            if text in seen:
+                continue
+            seen.add(text)
+            text = FIRST_ONLY[text]
+        out.append(LogLine(page_step(record), text, kind_of(text)))
+    return out
+
+
+def knob_line(step: int, label: str, old: object, new: object) -> LogLine:
+    def fmt(v: object) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    return LogLine(step, f"knob {label} {fmt(old)} -> {fmt(new)} (applies from the next step)", "knob")
+
+
+def render_log(lines: list[LogLine], cursor: int | None = None, limit: int = 200) -> str:
+    """HTML, newest first; with a timeline `cursor` (page step), lines after it are greyed."""
+    if not lines:
+        return '<div style="font-size:0.78em;color:#666;padding:0 1em 0 0.75em">no events yet</div>'
+    rows = []
+    for line in list(reversed(lines))[:limit]:
+        later = cursor is not None and line.step > cursor
+        colour = "#bbbbbb" if later else KIND_COLOURS.get(line.kind, "#444444")
+        step = f"{line.step:>4}" if line.step else "   ·"
+        rows.append(
+            f'<div style="color:{colour};white-space:pre-wrap;overflow-wrap:anywhere">'
+            f'<span style="font-family:monospace">{html.escape(step)}</span> {html.escape(line.text)}</div>'
+        )
+    return (
+        '<div style="font-size:0.78em;line-height:1.35;max-height:11em;overflow-y:auto;'
+        'padding:0 1em 0 0.75em">' + "".join(rows) + "</div>"
+    )

@@ -1,12 +1,13 @@
 """Rerun recording cost: logging time per step and file size of a 300-step episode, measured next
 to the env step time of the same run (targets: <= 2 ms/step, <= 0.5 MB per episode).
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/recording.py [--steps 300] [--suite goal]
-    MUJOCO_GL=egl .venv/bin/python benchmarks/recording.py --libero-scene   # needs the [libero] extra
+    .venv/bin/python benchmarks/recording.py [--steps 300] [--suite goal]
+    .venv/bin/python benchmarks/recording.py --libero-scene   # needs the [libero] extra
     .venv/bin/python benchmarks/recording.py --screenshot FILE.rrd OUT.png  # the layout, headless Chromium
 
-Each row runs one real episode on the embedded tabletop benchmark through the SCT runner, with
-the recorder as observer; the policy is a fixed smooth sweep (no early success, so every episode
+Each row runs one real episode on the embedded tabletop benchmark through the SCT runner, on a
+stack from `sct_core.stack` (env and controller as `vla-sct eval` builds them), with the recorder
+as observer; the policy is a fixed smooth sweep (no early success, so every episode
 lasts exactly --steps steps). "log" is the wall time spent in the recorder's `on_step` ("log CPU"
 the CPU time of the calling thread, which other processes on a shared machine do not inflate),
 "start" is `on_episode_start` (scene geometry), "end" the compaction when the episode ends; "env"
@@ -23,19 +24,18 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from sct_core.config import SCTConfig
-from sct_core.controller import SCTController
-from sct_core.envs.base import TaskSpec, make_env
-from sct_core.features import features_for
-from sct_core.memory import ExperienceMemory
-from sct_core.recording import EpisodeRecorder, RecorderConfig, read_recording
-from sct_core.recording.reader import open_rrd
-from sct_core.runner import Episode
+from sct_core.process_env import configure_process
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from sct_core.envs.base import TaskSpec
+    from sct_core.recording import EpisodeRecorder
 
 
 class SweepPolicy:
@@ -47,6 +47,8 @@ class SweepPolicy:
         self._t = 0
 
     def act(self, obs) -> np.ndarray:
+        import numpy as np
+
         t = self._t = self._t + 1
         grip = 1.0 if (t // 40) % 2 else -1.0
         return np.array(
@@ -64,9 +66,9 @@ class TimedRecorder:
         self.start_s = self.end_s = 0.0
         self.path: Path | None = None
 
-    def on_episode_start(self, meta, env) -> None:
+    def on_episode_start(self, meta) -> None:
         t = time.perf_counter()
-        self.recorder.on_episode_start(meta, env)
+        self.recorder.on_episode_start(meta)
         self.start_s = time.perf_counter() - t
 
     def on_step(self, record) -> None:
@@ -90,21 +92,26 @@ class Case:
 
 
 def run_case(case: Case, suite: str, steps: int, directory: Path) -> dict:
-    env = make_env("embedded", suite, cameras=case.cameras)
-    try:
-        policy = SweepPolicy()
-        cfg = SCTConfig()
-        controller = SCTController(cfg, ExperienceMemory(), features_for(policy, cfg), env.action_spec)
+    import numpy as np
+
+    from sct_core.recording import EpisodeRecorder, RecorderConfig, read_recording
+    from sct_core.runner import Episode
+    from sct_core.stack import RunSpec, build_stack
+
+    # all modules on, empty memory; the stack's recorder is off: the case's recorder is timed
+    spec = RunSpec(suite=suite, cameras=case.cameras, record="none")
+    with build_stack(spec) as stack:
         timed = TimedRecorder(EpisodeRecorder(RecorderConfig(directory=directory, **case.config)))
-        episode = Episode(env, policy, controller, 0, 0, seed=0, observers=[timed], max_steps=steps)
+        # the sweep policy in place of the stack's (it has no features of its own either)
+        episode = Episode(
+            stack.env, SweepPolicy(), stack.controller, 0, 0, seed=0, observers=[timed], max_steps=steps
+        )
         episode.start()
         while not episode.done:
             episode.step()
         if episode.result.outcome == "error":
             raise RuntimeError(episode.result.error)
         env_s = np.array([r.timings["env"] for r in episode.records])
-    finally:
-        env.close()
     rec = read_recording(timed.path)
     size = timed.path.stat().st_size
     log = np.array(timed.step_s)
@@ -127,6 +134,8 @@ def written_size(path: Path, out: Path, keep=None, drop=None, footer: bool = Fal
     """Bytes of `path`'s recording (no blueprint) rewritten with only the entities `keep` or
     without `drop` (rerun path filters), with or without the chunk manifest like the recorder."""
     import rerun as rr
+
+    from sct_core.recording.reader import open_rrd
 
     reader = open_rrd(path)
     (entry,) = reader.recordings()
@@ -193,12 +202,13 @@ def libero_scene(directory: Path) -> Table:
     """Geometry size and time of a real LIBERO scene (libero_spatial task 0) per face budget."""
     import rerun as rr
 
+    from sct_core.envs.factory import make_env
     from sct_core.recording.scene import SceneLogger
 
     env = make_env("libero", "libero_spatial")
     try:
         env.reset(0, 0)
-        m = env.model
+        m = env.scene_info().model
         table = Table(
             title=f"LIBERO libero_spatial task 0 scene: {m.nbody} bodies, {m.ngeom} geoms, "
             f"{m.nmesh} meshes, {m.nmeshface} faces, {m.ntex} textures"
@@ -269,6 +279,7 @@ def screenshot(rrd: Path, png: Path, wait_s: float = 45.0) -> None:
 
 
 def main() -> None:
+    configure_process()  # before mujoco, numpy's BLAS and rerun are imported
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--suite", default="goal", help="embedded suite (goal allows 300 steps)")

@@ -1,6 +1,6 @@
 """Evaluation throughput with 1 and 2 workers (local process pool and Ray), side by side in one run.
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/eval_throughput.py [--episodes-per-task 4] [--tasks 0,1]
+    .venv/bin/python benchmarks/eval_throughput.py [--episodes-per-task 4] [--tasks 0,1]
 
 Each configuration runs the same `vla-sct eval` job (full VLA-SCT row, first-success protocol, no
 recording) into a fresh folder and is timed end to end, including worker start-up. It also checks
@@ -15,17 +15,16 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from rich.console import Console
+from rich.table import Table
 
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from sct_core.evaluation.commands import eval_main  # noqa: E402
-from sct_core.evaluation.results import ResultsStore  # noqa: E402
+from sct_core.process_env import configure_process
 
 
 def run(argv: list[str], out: Path) -> tuple[float, dict]:
+    from sct_core.evaluation.commands import eval_main
+    from sct_core.evaluation.results import ResultsStore
+
     t0 = time.perf_counter()
     if eval_main([*argv, "--out", str(out)]) != 0:
         raise RuntimeError(f"eval failed: {argv}")
@@ -38,6 +37,7 @@ def run(argv: list[str], out: Path) -> tuple[float, dict]:
 
 
 def main() -> None:
+    configure_process()  # before mujoco and numpy's BLAS are imported; the workers inherit it
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--suite", default="spatial")
     ap.add_argument("--tasks", default="0,1")

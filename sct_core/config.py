@@ -66,6 +66,14 @@ class SCTConfig:
     memory_scope: Literal["until-success", "grasp"] = "until-success"
     """Which steps of a successful episode enter the memory: all up to the first goal-holding step,
     or only the steps in which the gripper was closing/closed before success."""
+    memory_actions: Literal["real", "shuffled"] = "real"
+    """Control (sct_core.controls): 'shuffled' gives LWME the memory's actions permuted across its
+    entries, features kept, so what survives it does not come from the memory's content."""
+    random_stop_rate: float = 0.0
+    """Control: stop an episode with this probability at one of `random_stop_steps` (0: off);
+    `eval --controls random-stop` sets it to module C's measured stop rate."""
+    random_stop_steps: tuple[int, ...] = ()
+    """Control: the stop steps the random-stop control draws from (module C's own)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.trajectory, TrajectoryConfig):
@@ -95,6 +103,12 @@ class SCTConfig:
         _check_choice("reevaluate", self.reevaluate, ("once", "sliding"))
         _check_choice("perturb_scope", self.perturb_scope, ("grasp", "all"))
         _check_choice("memory_scope", self.memory_scope, ("until-success", "grasp"))
+        _check_choice("memory_actions", self.memory_actions, ("real", "shuffled"))
+        check_unit_interval("random_stop_rate", self.random_stop_rate)
+        if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.random_stop_steps):
+            raise ValueError(f"random_stop_steps must be step numbers >= 0, got {self.random_stop_steps!r}")
+        if self.random_stop_rate > 0 and not self.random_stop_steps:
+            raise ValueError("random_stop_rate > 0 needs random_stop_steps to draw the stop step from")
         if self.termination_size is not None:
             check_positive_int("termination_size", self.termination_size)
         check_positive_int("feature_size", self.feature_size)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sct_core.config import SCTConfig, config_to_dict
+from sct_core.controls import draw_stop_step, shuffled_actions
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
 from sct_core.memory import ExperienceMemory
 from sct_core.perturbation import GraspPerturber
@@ -70,7 +71,9 @@ def config_changes(old: SCTConfig, new: SCTConfig) -> list[str]:
 
 
 # Per-episode fields of `SCTController` that `get_state` copies as they are (immutable values).
-_EPISODE_STATE = ("_task", "_key", "_t", "_scores", "_evaluated", "_gate", "_ever_opened", "_held", "_closing")
+_EPISODE_STATE = (
+    "_task", "_key", "_t", "_scores", "_evaluated", "_gate", "_ever_opened", "_held", "_closing", "_stop_at"
+)  # fmt: skip
 
 
 class SCTController:
@@ -123,6 +126,7 @@ class SCTController:
         snapshot); used from the next step. The termination detector is kept if the task's
         success images are equal."""
         self.memory = memory
+        self._shuffled = None
 
     # -- episode -------------------------------------------------------------------------------
     def reset(self, task: TaskSpec, obs: Observation, action_spec: ActionSpec | None = None) -> None:
@@ -147,6 +151,8 @@ class SCTController:
         self._held = 0  # consecutive close-commanded steps since the gate opened
         self._closing = 0  # consecutive close-commanded steps (any gate state)
         self._displacement = np.zeros(3)
+        self._stop_at: int | None = None  # the random-stop control's step (drawn at step 0)
+        self._shuffled: ExperienceMemory | None = None  # the shuffled-actions control's memory
 
     def get_state(self) -> dict:
         """This episode's controller state (trajectory window, gate, counters, displacement,
@@ -173,6 +179,7 @@ class SCTController:
             self._apply(state["config"])
         self._pending = state["pending"]
         self.memory = state["memory"]
+        self._shuffled = None
         for k in _EPISODE_STATE:
             setattr(self, k, state[k])
         self._positions, self._quats = list(state["positions"]), list(state["quats"])
@@ -219,6 +226,9 @@ class SCTController:
                 events.append(f"grasp phase done: gate closed after {cfg.grasp_hold_steps} closed steps")
 
         termination, stop = self._terminate(obs, events)
+        if self._random_stop(rng) and not stop:
+            stop = True
+            events.append("stop issued (random-stop control)")
         self._t += 1
         return ControllerDecision(
             final_action=final,
@@ -261,7 +271,7 @@ class SCTController:
                 f"memory features for {self._key!r} have dim {np.shape(feats)[1]} but the feature "
                 f"extractor gives {feature.size}: the memory was built with other features"
             )
-        out = self._perturber.propose_for_task(action, self.memory, self._key, feature, rng)
+        out = self._perturber.propose_for_task(action, self._lwme_memory(), self._key, feature, rng)
         lwme = out.diagnostics()
         if not out.supported:
             return action, lwme, False
@@ -272,6 +282,25 @@ class SCTController:
         self._displacement += self._spec.pos_scale * (final - executed_original)[:3]
         events.append("perturbation applied")
         return final, lwme, True
+
+    def _lwme_memory(self) -> ExperienceMemory:
+        """The memory LWME reads: the real one, or under the shuffled-actions control the task's
+        entries with their actions permuted (built once per episode and memory)."""
+        if self._cfg.memory_actions == "real":
+            return self.memory
+        if self._shuffled is None:
+            self._shuffled = shuffled_actions(self.memory, self._key)
+        return self._shuffled
+
+    def _random_stop(self, rng: np.random.Generator) -> bool:
+        """The random-stop control (`random_stop_rate` > 0): its stop step is drawn at step 0 from
+        a child of the episode's generator (`spawn` leaves the episode's own stream as it is)."""
+        if self._cfg.random_stop_rate <= 0:
+            return False
+        if self._t == 0:
+            cfg = self._cfg
+            self._stop_at = draw_stop_step(rng.spawn(1)[0], cfg.random_stop_rate, cfg.random_stop_steps)
+        return self._stop_at is not None and self._t == self._stop_at
 
     def _success_detector(self) -> TerminationDetector:
         """The detector over the task's success images, kept across episodes (and memories) while

@@ -23,6 +23,7 @@ from sct_core.atomic import atomic_write_text
 from sct_core.config import TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
 from sct_core.envs.base import TaskSpec
 from sct_core.envs.factory import make_env
+from sct_core.evaluation.controls import control_names, control_rows, random_stop_pass
 from sct_core.evaluation.paired import paired_stats, paired_table, paired_to_json
 from sct_core.evaluation.plots import sweep_plot
 from sct_core.evaluation.results import ResultsStore
@@ -63,6 +64,9 @@ class EvalConfig:
     """Episodes per round; the memory is merged between rounds (part of the result's definition)."""
     base_seed: int = 0
     """Base of the per-episode seeds."""
+    controls: tuple[Literal["ab-alpha0", "ab-shuffled", "random-stop", "all"], ...] = ()
+    """Control rows after the module rows (sct_core/evaluation/controls.py): ab-alpha0, ab-shuffled,
+    random-stop (a second pass matched to row c's stop rate), or all."""
 
     def __post_init__(self) -> None:
         for name in ("episodes_per_task", "workers", "round_size"):
@@ -271,8 +275,10 @@ def eval_main(argv: list[str], prog: str = "vla-sct eval") -> int:
     cfg = _parse(EvalConfig, argv, prog)
     names = list(cfg.run.module_rows())
     rows = [(name, name, with_modules(cfg.run.sct, name), {}) for name in names]
+    rows += control_rows(cfg.run.sct, control_names(cfg.controls))
     try:
         episodes, errors = run_rows(cfg, rows)
+        episodes += random_stop_pass(cfg, episodes, run_rows)
     except ValueError as exc:  # bad suite / tasks / state counts: say so without a traceback
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2

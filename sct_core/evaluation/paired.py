@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from sct_core.evaluation.controls import REFERENCES
 from sct_core.evaluation.tables import _label as row_label
 
 BOOTSTRAP_SAMPLES = 4000
@@ -121,30 +122,38 @@ def _key(e: dict) -> tuple:
     return tuple(e.get(k) for k in PAIR_KEY)
 
 
-def paired_stats(episodes: list[dict], baseline: str = "none") -> list[PairedStats]:
-    """Every other row against `baseline`, per suite and pooled ("average", when there are several
-    suites), over the episodes both rows ran without error; rows in order of first appearance.
-    Empty when the baseline row is absent."""
+def paired_stats(
+    episodes: list[dict], baseline: str = "none", references: dict[str, str] | None = None
+) -> list[PairedStats]:
+    """Every other row against `baseline`, then each row named in `references` against its
+    reference row (default: the controls' `REFERENCES`, e.g. ab-shuffled vs ab), per suite and
+    pooled ("average", when there are several suites), over the episodes both rows ran without
+    error; rows in order of first appearance. A comparison whose rows did not both run is left out."""
     by_row: dict[str, dict[tuple, dict]] = defaultdict(dict)
     for e in episodes:
         by_row[e["row"]][_key(e)] = e  # the last line of an episode wins, as in the tables
-    if baseline not in by_row:
-        return []
-    base = by_row[baseline]
-    suites = list(dict.fromkeys(e["suite"] for e in base.values()))
+    references = REFERENCES if references is None else references
+    todo = [(row, baseline) for row in by_row if row != baseline]
+    todo += [(row, ref) for row, ref in references.items() if row in by_row and ref != baseline]
     out = []
-    for row, eps in by_row.items():
-        if row == baseline:
-            continue
-        keys = sorted(k for k in eps if k in base and "error" not in (eps[k]["outcome"], base[k]["outcome"]))
-        per_suite: dict[str, list] = defaultdict(list)
-        for k in keys:
-            pair = (eps[k]["outcome"] == "success", base[k]["outcome"] == "success")
-            per_suite[eps[k]["suite"]].append(pair)
-            per_suite["average"].append(pair)
-        for suite in suites + (["average"] if len(suites) > 1 else []):
-            out.append(compare(row, baseline, suite, per_suite.get(suite, [])))
+    for row, ref in todo:
+        if ref in by_row:
+            out += _compare_rows(row, ref, by_row[row], by_row[ref])
     return out
+
+
+def _compare_rows(row: str, ref: str, eps: dict[tuple, dict], base: dict[tuple, dict]) -> list[PairedStats]:
+    suites = list(dict.fromkeys(e["suite"] for e in base.values()))
+    keys = sorted(k for k in eps if k in base and "error" not in (eps[k]["outcome"], base[k]["outcome"]))
+    per_suite: dict[str, list] = defaultdict(list)
+    for k in keys:
+        pair = (eps[k]["outcome"] == "success", base[k]["outcome"] == "success")
+        per_suite[eps[k]["suite"]].append(pair)
+        per_suite["average"].append(pair)
+    return [
+        compare(row, ref, suite, per_suite.get(suite, []))
+        for suite in suites + (["average"] if len(suites) > 1 else [])
+    ]
 
 
 def paired_to_json(stats: list[PairedStats]) -> list[dict]:

@@ -205,14 +205,22 @@ def test_aggregate_counts_and_speedups():
     g = stats[("all", "goal")]
     assert (g.n, g.successes, g.self_stops, g.early_stops, g.perturbed_steps) == (2, 1, 2, 1, 7)
     assert g.gate_rate == 0.5 and g.speedup_steps == 2.0 and g.speedup_wall == 2.0 and g.steps_saved == 100
-    assert stats[("none", "long")].errors == 1 and stats[("none", "long")].success_rate == 0
+    # an error is a set-up failure, not a result: counted apart, outside the success denominator
+    long_ = stats[("none", "long")]
+    assert (long_.errors, long_.n, long_.successes) == (1, 0, 0) and np.isnan(long_.success_rate)
+    none_avg = stats[("none", "average")]
+    assert (none_avg.n, none_avg.successes, none_avg.errors, none_avg.success_rate) == (2, 1, 1, 0.5)
     avg = stats[("all", "average")]
     assert avg.n == 3 and avg.successes == 2
     t1 = table1(list(stats.values()))
     assert t1.splitlines()[0] == "| modules | goal | long | average |"
     assert "| VLA-SCT (A+B+C) | 50.0 / 2.00x |" in t1
+    assert "| baseline | 50.0 / 1.00x | - / - (1 errors) | 50.0 / 1.00x (1 errors) |" in t1
     detail = detail_table(list(stats.values()))
     assert "| goal | VLA-SCT (A+B+C) | yes | yes | 2 | 50.0 [9.5, 90.5] |" in detail
+    long_line = next(line for line in detail.splitlines() if line.startswith("| long | baseline |"))
+    assert long_line.startswith("| long | baseline | no | no | 0 | - [0.0, 100.0] | - | - |")
+    assert long_line.endswith("| 1 |")  # the errors column
 
 
 def test_frozen_memory_is_not_updated_and_loads_back(tmp_path):
@@ -241,6 +249,6 @@ def test_policy_args_reach_the_policy(tmp_path):
     assert eval_main([*argv, "--policy-args", "preset=expert", "--out", str(out)]) == 0
     eps = episodes(out).values()
     assert len(eps) == 3 and all(e["outcome"] == "success" for e in eps)
-    bad = tmp_path / "bad"
-    assert eval_main([*argv, "--policy-args", "preset=nonsense", "--out", str(bad)]) == 0
-    assert all(e["outcome"] == "error" and "preset" in e["error"] for e in episodes(bad).values())
+    bad = tmp_path / "bad"  # a bad value stops the run before its first episode (issue #11)
+    assert eval_main([*argv, "--policy-args", "preset=nonsense", "--out", str(bad)]) == 2
+    assert not episodes(bad)

@@ -9,7 +9,9 @@
     OUT/results.md              the Markdown tables (atomic)
 
 Resume rule: a row restarts from its last merged round; the episodes of the next round already in
-episodes.jsonl are not run again, and their deltas are read back from pending/.
+episodes.jsonl are not run again, and their deltas are read back from pending/. Episodes that ended
+in `error` (a set-up failure, not a result) are run again unless `--keep-errors`; see
+`rounds.RowRun` for rounds already merged.
 """
 
 from __future__ import annotations
@@ -101,20 +103,38 @@ class ResultsStore:
 
     def load_checkpoint(self, row: str) -> tuple[int, ExperienceMemory | None]:
         """(rounds done, memory after them) for a row; (0, None) when the row has not started."""
-        ptr = self._pointer(row)
-        if not ptr.exists():
+        state = self.checkpoint_state(row)
+        if not state:
             return 0, None
-        state = json.loads(ptr.read_text())
         return int(state["rounds_done"]), ExperienceMemory.load(self.memdir / state["file"])
 
-    def save_checkpoint(self, row: str, rounds_done: int, memory: ExperienceMemory) -> None:
+    def checkpoint_state(self, row: str) -> dict:
+        """The row's pointer: rounds_done, file, and while a merged round holds an error episode,
+        retry_round / retry_file (the memory before that round) and redo (see `rounds.RowRun`)."""
+        ptr = self._pointer(row)
+        return json.loads(ptr.read_text()) if ptr.exists() else {}
+
+    def save_checkpoint(self, row: str, rounds_done: int, memory: ExperienceMemory, **state) -> None:
+        """Save the row's memory after `rounds_done` rounds; `state` adds pointer fields (retry_round,
+        retry_file, redo); a retry file no longer named is deleted."""
         self.memdir.mkdir(parents=True, exist_ok=True)
         name = f"{_safe(row)}-r{rounds_done:04d}.npz"
         memory.save(self.memdir / name)
-        old = json.loads(self._pointer(row).read_text())["file"] if self._pointer(row).exists() else None
-        atomic_write_text(self._pointer(row), json.dumps({"rounds_done": rounds_done, "file": name}))
-        if old and old != name:
-            (self.memdir / old).unlink(missing_ok=True)
+        old = self.checkpoint_state(row)
+        atomic_write_text(self._pointer(row), json.dumps({"rounds_done": rounds_done, "file": name, **state}))
+        for key in ("file", "retry_file"):
+            if old.get(key) and old[key] not in (name, state.get("retry_file")):
+                (self.memdir / old[key]).unlink(missing_ok=True)
+
+    def save_retry_memory(self, row: str, round_: int, memory: ExperienceMemory) -> str:
+        """Keep the memory a row had before round `round_` (which holds an error episode)."""
+        self.memdir.mkdir(parents=True, exist_ok=True)
+        name = f"{_safe(row)}-retry-r{round_:04d}.npz"
+        memory.save(self.memdir / name)
+        return name
+
+    def load_memory_file(self, name: str) -> ExperienceMemory:
+        return ExperienceMemory.load(self.memdir / name)
 
     def write_summary(self, summary: dict) -> None:
         atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, sort_keys=True))

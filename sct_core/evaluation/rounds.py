@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -68,6 +69,14 @@ def stack_for(spec: RunSpec) -> Stack:
     if key not in _STACKS:
         _STACKS[key] = build_stack(key)
     return _STACKS[key]
+
+
+def close_stacks() -> None:
+    """Close and forget this process's stacks (the main process after its set-up check)."""
+    for stack in _STACKS.values():
+        stack.close()
+    _STACKS.clear()
+    _CONTROLLERS.clear()
 
 
 def controller_for(job: EpisodeJob, stack: Stack, memory: ExperienceMemory) -> SCTController:
@@ -139,7 +148,7 @@ class InlineBackend:
         for i, (job, mem) in enumerate(items):
             yield i, run_job(job, mem)
 
-    def close(self) -> None:
+    def close(self, kill: bool = False) -> None:
         pass
 
 
@@ -151,12 +160,20 @@ def _share_cores(workers: int) -> None:
     os.environ.setdefault("LP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
 
 
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl+C to the main process (which stops them), instead of each printing a
+    KeyboardInterrupt traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class PoolBackend:
     """A pool of `workers` spawned processes (spawn: no MuJoCo/EGL state is forked)."""
 
     def __init__(self, workers: int) -> None:
         _share_cores(workers)
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_sigint
+        )
 
     def run(self, items: Sequence[tuple[EpisodeJob, ExperienceMemory]]) -> Iterator[tuple[int, Output]]:
         futures = {self._pool.submit(run_job, job, mem): i for i, (job, mem) in enumerate(items)}
@@ -166,8 +183,16 @@ class PoolBackend:
             for fut in done:
                 yield futures[fut], fut.result()
 
-    def close(self) -> None:
-        self._pool.shutdown(cancel_futures=True)
+    def close(self, kill: bool = False) -> None:
+        """Wait for the workers to exit; `kill`: terminate them at once (an interrupted run: the
+        episodes in flight are lost and run again on resume)."""
+        procs = list((self._pool._processes or {}).values())  # no public way to stop busy workers
+        self._pool.shutdown(wait=not kill, cancel_futures=True)
+        if kill:
+            for proc in procs:
+                proc.terminate()
+            for proc in procs:
+                proc.join(timeout=30)
 
 
 class RayBackend:
@@ -189,13 +214,17 @@ class RayBackend:
 
     def run(self, items: Sequence[tuple[EpisodeJob, ExperienceMemory]]) -> Iterator[tuple[int, Output]]:
         refs = {self._task.remote(job, mem): i for i, (job, mem) in enumerate(items)}
-        pending = list(refs)
-        while pending:
-            done, pending = self._ray.wait(pending, num_returns=1)
+        self._pending = list(refs)
+        while self._pending:
+            done, self._pending = self._ray.wait(self._pending, num_returns=1)
             for ref in done:
                 yield refs[ref], self._ray.get(ref)
 
-    def close(self) -> None:
+    def close(self, kill: bool = False) -> None:
+        """Shut Ray down (if this backend started it); `kill`: cancel the tasks in flight first."""
+        if kill:
+            for ref in getattr(self, "_pending", []):
+                self._ray.cancel(ref, force=True)
         if self._owns:
             self._ray.shutdown()
 
@@ -223,7 +252,15 @@ def make_backend(backend: str, workers: int, ray_address: str | None = None):
 # -- rounds ------------------------------------------------------------------------------------
 @dataclass
 class RowRun:
-    """Runs one table row's episodes in fixed rounds, with resume (see `results.ResultsStore`)."""
+    """Runs one table row's episodes in fixed rounds, with resume (see `results.ResultsStore`).
+
+    An episode whose last line is `error` is run again on resume (unless `keep_errors`). In a round
+    not merged yet that is all it takes. Once its round is merged, the rounds after it saw a memory
+    without what the episode may add if it now succeeds: the row keeps the memory it had before the
+    first merged round with an error (`retry_round`), and a resume restarts there and runs every
+    episode from that round on again (a frozen row only re-runs its error episodes), so the row's
+    results stay those of a run without the errors.
+    """
 
     row: str
     jobs: Sequence[EpisodeJob]
@@ -231,15 +268,28 @@ class RowRun:
     round_size: int
     frozen: bool = False  # memory not updated from this row's successes
     extra: dict = field(default_factory=dict)  # copied into every JSONL line (e.g. the sweep value)
+    keep_errors: bool = False  # resume keeps error episodes instead of running them again
 
     def run(
-        self, memory: ExperienceMemory, backend, on_result: Callable[[dict], None] = lambda r: None
+        self,
+        memory: ExperienceMemory,
+        backend,
+        on_result: Callable[[dict, bool], None] = lambda r, fresh: None,
     ) -> ExperienceMemory:
+        """Run the row from `memory` (its start); `on_result(line, fresh)` for every episode, fresh
+        False for one read back from an earlier run."""
         if self.round_size < 1:
             raise ValueError(f"round_size must be >= 1, got {self.round_size}")
         rounds_done, saved = self.store.load_checkpoint(self.row)
+        state = self.store.checkpoint_state(self.row)
         memory = saved if saved is not None else memory
         done = {e["episode_id"]: e for e in self.store.read_episodes() if e.get("row") == self.row}
+        redo = bool(state.get("redo"))
+        retry = {k: state[k] for k in ("retry_round", "retry_file") if k in state}
+        if not self.keep_errors and retry:
+            rounds_done = retry.pop("retry_round")
+            memory = self.store.load_memory_file(retry.pop("retry_file")) if not self.frozen else memory
+            redo = not self.frozen
         chunks = [self.jobs[i : i + self.round_size] for i in range(0, len(self.jobs), self.round_size)]
         for r, chunk in enumerate(chunks):
             if r < rounds_done:
@@ -247,11 +297,14 @@ class RowRun:
             deltas: dict[str, ExperienceMemory] = {}
             todo = []
             for job in chunk:
-                prev = done.get(job.episode_id)
+                prev = None if redo else done.get(job.episode_id)
+                if prev is not None and prev["outcome"] == "error" and not self.keep_errors:
+                    prev = None
                 delta = self.store.load_pending(job.episode_id) if prev is not None else None
                 if prev is not None and (self.frozen or prev["outcome"] != "success" or delta is not None):
                     deltas[job.episode_id] = delta or ExperienceMemory()
-                    on_result(prev)
+                    done[job.episode_id] = prev
+                    on_result(prev, False)
                 else:
                     todo.append(job)
             items = [(job, task_subset(memory, job.task_key)) for job in todo]
@@ -262,11 +315,14 @@ class RowRun:
                     self.store.save_pending(job.episode_id, delta)
                 self.store.append_episode(line)
                 deltas[job.episode_id] = delta
-                on_result(line)
+                done[job.episode_id] = line
+                on_result(line, True)
+            if not retry and any(done[job.episode_id]["outcome"] == "error" for job in chunk):
+                retry = {"retry_round": r, "retry_file": self.store.save_retry_memory(self.row, r, memory)}
             if not self.frozen:
                 for job in chunk:  # episode order, whatever order they finished in
                     memory.merge(deltas[job.episode_id])
-            self.store.save_checkpoint(self.row, r + 1, memory)
+            self.store.save_checkpoint(self.row, r + 1, memory, redo=redo, **retry)
             self.store.drop_pending(job.episode_id for job in chunk)
         return memory
 

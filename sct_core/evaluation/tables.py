@@ -35,9 +35,9 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
 class RowStats:
     row: str  # modules name ("none", "ab", ...) or sweep value
     suite: str
-    n: int
+    n: int  # finished episodes: the success rate's denominator (errors excluded)
     successes: int
-    errors: int
+    errors: int  # episodes that ended in error (set-up failures), counted apart
     success_rate: float
     ci_low: float
     ci_high: float
@@ -58,6 +58,10 @@ def _mean(xs) -> float:
 
 
 def row_stats(row: str, suite: str, episodes: list[dict]) -> RowStats:
+    """Counts and means over the episodes that finished: an `error` episode (a set-up failure,
+    not a result) is counted in `errors` only, outside the success rate's denominator `n`."""
+    errors = sum(e["outcome"] == "error" for e in episodes)
+    episodes = [e for e in episodes if e["outcome"] != "error"]
     n = len(episodes)
     k = sum(e["outcome"] == "success" for e in episodes)
     lo, hi = wilson_interval(k, n)
@@ -66,7 +70,7 @@ def row_stats(row: str, suite: str, episodes: list[dict]) -> RowStats:
         suite=suite,
         n=n,
         successes=k,
-        errors=sum(e["outcome"] == "error" for e in episodes),
+        errors=errors,
         success_rate=k / n if n else float("nan"),
         ci_low=lo,
         ci_high=hi,
@@ -114,8 +118,8 @@ def _pct(x: float) -> str:
     return "-" if math.isnan(x) else f"{100 * x:.1f}"
 
 
-def _num(x: float) -> str:
-    return "-" if math.isnan(x) else f"{x:.1f}"
+def _num(x: float, digits: int = 1) -> str:
+    return "-" if math.isnan(x) else f"{x:.{digits}f}"
 
 
 def _x(x: float) -> str:
@@ -128,7 +132,8 @@ def suites_of(stats: list[RowStats]) -> list[str]:
 
 
 def table1(stats: list[RowStats], row_label: str = "modules") -> str:
-    """Paper Table 1 shape: one line per row, per suite `success % / speed-up (steps)`."""
+    """Paper Table 1 shape: one line per row, per suite `success % / speed-up (steps)`, and
+    `(k errors)` where episodes ended in error (not counted in the success rate)."""
     suites = suites_of(stats)
     by = {(s.row, s.suite): s for s in stats}
     rows = list(dict.fromkeys(s.row for s in stats))
@@ -138,7 +143,8 @@ def table1(stats: list[RowStats], row_label: str = "modules") -> str:
         cells = []
         for su in suites:
             s = by.get((r, su))
-            cells.append("-" if s is None else f"{_pct(s.success_rate)} / {_x(s.speedup_steps)}")
+            errors = "" if s is None or not s.errors else f" ({s.errors} errors)"
+            cells.append("-" if s is None else f"{_pct(s.success_rate)} / {_x(s.speedup_steps)}{errors}")
         lines.append(f"| {_label(r)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -160,9 +166,9 @@ def detail_table(stats: list[RowStats], row_label: str = "modules") -> str:
         mark = {True: "yes", False: "no", None: "-"}
         lines.append(
             f"| {s.suite} | {_label(s.row)} | {mark[ab]} | {mark[c]} | {s.n} | "
-            f"{_pct(s.success_rate)} [{_pct(s.ci_low)}, {_pct(s.ci_high)}] | {s.mean_steps:.1f} | "
-            f"{s.mean_wall_s:.2f} | {_num(s.steps_saved)} | {_x(s.speedup_steps)} | {_x(s.speedup_wall)} | "
-            f"{_pct(s.gate_rate)} | "
+            f"{_pct(s.success_rate)} [{_pct(s.ci_low)}, {_pct(s.ci_high)}] | {_num(s.mean_steps)} | "
+            f"{_num(s.mean_wall_s, 2)} | {_num(s.steps_saved)} | {_x(s.speedup_steps)} | "
+            f"{_x(s.speedup_wall)} | {_pct(s.gate_rate)} | "
             f"{s.perturbed_steps} | {s.self_stops} | {s.early_stops} | {s.errors} |"
         )
     return "\n".join(lines)

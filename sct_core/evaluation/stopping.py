@@ -1,0 +1,71 @@
+"""How an evaluation run stops early: on SIGTERM / SIGINT (`on_signals`), or when its first
+episodes all fail the same way (`FailFast`). Both keep everything already written; a re-run of the
+same command resumes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import re
+import signal
+from collections.abc import Iterator
+
+
+class Interrupted(BaseException):
+    """SIGTERM or SIGINT arrived (a BaseException, like KeyboardInterrupt, so that no episode's
+    `except Exception` turns it into an `error` outcome)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class RunAborted(RuntimeError):
+    """The run's first episodes all ended in error with the same message."""
+
+
+@contextlib.contextmanager
+def on_signals() -> Iterator[None]:
+    """Within the block, SIGTERM and SIGINT raise `Interrupted` in the main thread once; later
+    signals are ignored while the run shuts its workers down. The old handlers come back on exit."""
+    fired = []
+
+    def handler(signum, _frame):
+        if not fired:
+            fired.append(signum)
+            raise Interrupted(signum)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _shape(message: str) -> str:
+    """A message with its numbers blanked (timings, counts, ids differ between episodes)."""
+    return re.sub(r"\d+(\.\d+)?", "#", message)
+
+
+class FailFast:
+    """Watch a run's first `n` freshly run episodes; `RunAborted` if all `n` ended in error with
+    the same message (numbers aside): a set-up fault the checks before the run did not catch."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.errors: list[str] = []
+        self.open = n > 0
+
+    def see(self, line: dict) -> None:
+        if not self.open:
+            return
+        if line["outcome"] != "error" or (self.errors and _shape(line["error"]) != _shape(self.errors[0])):
+            self.open = False
+            return
+        self.errors.append(line["error"])
+        if len(self.errors) >= self.n:
+            raise RunAborted(
+                f"stopped: the first {self.n} episodes all ended in error: {self.errors[-1]} "
+                "(fix the cause and re-run the same command: error episodes are run again)"
+            )

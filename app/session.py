@@ -159,10 +159,7 @@ class Session:
             if self.episode is None:
                 return None
             if self.episode.done:
-                self.view.show_note(
-                    f"The episode has ended ({self.episode.result.outcome} after "
-                    f"{self.episode.result.steps} steps): Step does nothing; press Reset, Re-run or Play."
-                )
+                self.view.show_note("The episode has ended: Step does nothing; press Reset, Re-run or Play.")
                 return None
             record = self.episode.step()
             self.steps_run += 1
@@ -181,8 +178,8 @@ class Session:
 
     @on_worker
     def run_to_end(self) -> EpisodeResult:
-        while self.step() is not None:
-            pass
+        while not self.episode.done:
+            self.step()
         return self.episode.result
 
     @on_worker
@@ -355,6 +352,8 @@ class Session:
 
     def _close_stack(self) -> None:
         if self.stack is not None:
+            if self.stack.recorder is not None:  # an episode opened but never stepped leaves no file
+                self.stack.recorder.close(drop_empty=True)
             self.stack.close()
             self.stack = None
 

@@ -57,13 +57,20 @@ LEGEND = (
 )
 
 
+def last_step(result: EpisodeResult) -> int:
+    """The page step the episode ended at: a stop step's action is withheld, so a self-stopped
+    episode ends one step after its `steps` executed actions."""
+    return result.steps + (1 if result.self_stopped else 0)
+
+
 def outcome_line(result: EpisodeResult) -> str:
-    stop = ""
+    end = f"at step {last_step(result)}"
     if result.self_stopped:
-        stop = " (self-stopped" + (", before the goal held)" if result.early_stop else ")")
+        end = f"self-stopped {end}" + (", before the goal held" if result.early_stop else "")
+        end += f" ({result.steps} actions executed; the stop step's is withheld)"
     extra = f": {result.error}" if result.error else ""
     return (
-        f"**{result.outcome.upper()}** after {result.steps} steps{stop}{extra}; "
+        f"**{result.outcome.upper()}** {end}{extra}; "
         f"gate {'opened' if result.gate_activated else 'stayed closed'}, "
         f"{result.perturbed_steps} perturbed steps"
     )
@@ -76,7 +83,7 @@ def episode_state(playing: bool, result: EpisodeResult | None) -> tuple[str, str
             return "finished: error", "#7f7f7f"
         how = "self-stopped, " if result.self_stopped else ""
         colour = "#2ca02c" if result.outcome == "success" else "#d62728"
-        return f"finished: {how}{result.outcome} after {result.steps} steps", colour
+        return f"finished: {how}{result.outcome} at step {last_step(result)}", colour
     return ("playing", "#1f77b4") if playing else ("paused", "#7f7f7f")
 
 
@@ -183,7 +190,9 @@ class AppView:
         lines = record_lines(record, self._seen)
         self.log.extend(lines)
         self.new_kinds = frozenset(line.kind for line in lines)
-        self.cursor = None  # the run moved on: the timeline follows it again
+        if self.cursor is not None:  # the run moved on: the timeline follows it again
+            self.cursor = None
+            self._show_state()
         self._scene_due = self._gui_due = record
         self._plots_due = True
         self._log_due = self._log_due or bool(lines)
@@ -241,7 +250,7 @@ class AppView:
     def on_episode_end(self, result: EpisodeResult) -> None:
         self.result = result
         self.log.append(
-            LogLine(result.steps, f"episode ended: {outcome_line(result).replace('**', '')}", "outcome")
+            LogLine(last_step(result), f"episode ended: {outcome_line(result).replace('**', '')}", "outcome")
         )
         self._log_due = True
         self.flush(plots=True)
@@ -271,6 +280,7 @@ class AppView:
                 self._draw_gui(record, history, live=step == n)
         self._show_timeline()
         self._show_log()
+        self._show_state()
         self.page.plots.update(self.history, self.cursor)
 
     def _show_timeline(self) -> None:
@@ -288,7 +298,7 @@ class AppView:
 
     def _show_state(self) -> None:
         text, colour = episode_state(self.playing, self.result)
-        if self.cursor is not None and self.result is None and not self.playing:
+        if self.cursor is not None:
             text += f" · viewing step {self.cursor} of {len(self.records)}"
         self.page.state.content = (
             f'<div style="padding:0 1em 0 0.75em"><span style="display:inline-block;padding:1px 8px;'
@@ -348,8 +358,9 @@ class AppView:
         self._show_log()
 
     def show_note(self, text: str) -> None:
-        """A one-line message under the gauges (e.g. why a press did nothing)."""
-        self.page.outcome.content = text
+        """A one-line message under the gauges (e.g. why a press did nothing), after the outcome."""
+        outcome = outcome_line(self.result) + "  \n" if self.result is not None else ""
+        self.page.outcome.content = f"{outcome}_{text}_"
 
     def show_error(self, message: str) -> None:
         self.page.outcome.content = f"**error:** {message}"

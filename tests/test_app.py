@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import mujoco
 import numpy as np
@@ -20,7 +21,7 @@ from app.history import History
 from app.images import ImagesView, fit, not_checked, thumbnails
 from app.plots import plot_data, with_cursor
 from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, segment_colors, segments
-from app.view import AppView, Throttle, episode_state
+from app.view import AppView, Throttle, episode_state, last_step
 from sct_core.envs.base import SceneInfo
 from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
 from sct_core.trajectory import TrajectoryScores
@@ -181,9 +182,9 @@ def test_episode_state_badge_says_playing_paused_or_how_it_finished():
     result = EpisodeResult(
         "e", "embedded", "spatial", 0, 0, 0, "self-stop", "all", "success", 105, True, False, True, 4, 1.0
     )
-    assert episode_state(False, result)[0] == "finished: self-stopped, success after 105 steps"
+    assert episode_state(False, result)[0] == "finished: self-stopped, success at step 106"
     failure = dataclasses.replace(result, outcome="failure", self_stopped=False, steps=220)
-    assert episode_state(True, failure) == ("finished: failure after 220 steps", "#d62728")
+    assert episode_state(True, failure) == ("finished: failure at step 220", "#d62728")
 
 
 def test_history_series_have_gaps_where_nothing_was_computed(model_data):
@@ -506,3 +507,130 @@ def test_record_codec_reaches_the_recorder(tmp_path):
     assert build_recorder(RunSpec(record_dir=tmp_path)).config.image_codec == "av1"
     recorder = build_recorder(RunSpec(record="failures", record_dir=tmp_path, record_codec="jpeg"))
     assert recorder.config.image_codec == "jpeg" and recorder.config.mode == "failures"
+
+
+# -- the page explains itself: event log, state, knobs, timeline -----------------------------
+
+
+def log_texts(app) -> list[tuple[int, str]]:
+    return [(line.step, line.text) for line in app.view.log]
+
+
+def test_event_log_has_the_gate_opening_and_the_stop_with_their_reasons(app):
+    page = app.view.page
+    assert app.warm_up(2) == 2
+    app.choose(init_state=1, protocol="self-stop")
+    result = app.run_to_end()
+    events = {(r.step + 1, e) for r in app.episode.records for e in r.events}
+    gate = [(s, e) for s, e in events if e.startswith("gate opened (quality")]
+    stop = [(s, e) for s, e in events if e.startswith("stop issued (S_max")]
+    assert gate and stop and result.self_stopped  # this episode has both (seeded stand-in)
+    logged = log_texts(app)
+    assert gate[0] in logged and stop[0] in logged  # the record's words at the page's step
+    assert logged[-1][1].startswith(f"episode ended: {result.outcome.upper()} self-stopped at step")
+    # one numbering: the stop is the last step; its action is withheld, so one fewer executed
+    assert stop[0][0] == len(app.episode.records) == last_step(result) == result.steps + 1
+    assert f"self-stopped at step {result.steps + 1}" in page.outcome.content
+    assert f"({result.steps} actions executed" in page.outcome.content
+    html = page.timeline.log.content
+    assert html.index("stop issued") < html.index("gate opened (quality")  # newest first
+    assert page.state.content.count("finished: self-stopped") == 1
+    # stepping after the end says so instead of doing nothing silently
+    assert app.step() is None and "has ended" in page.outcome.content
+
+
+def test_knob_change_while_paused_updates_gauges_header_and_log_at_once(app):
+    page = app.view.page
+    while app.episode.records[-1:] == [] or app.episode.records[-1].scores is None:
+        app.step()
+    assert "/ 0.750" in page.gauges.html.content
+    page.knobs.sliders["quality_threshold"].value = 0.6  # through the widget's callback
+    assert "/ 0.600" in page.gauges.html.content and "/ 0.750" not in page.gauges.html.content
+    step = len(app.episode.records)
+    assert log_texts(app)[-1] == (step, "knob quality threshold 0.75 -> 0.6 (applies from the next step)")
+    assert "modules all" in page.title.content
+    page.knobs.module_ab.value = False
+    assert "modules c" in page.title.content
+    assert "scored at step" in page.gauges.html.content
+
+
+def test_pause_on_gate_opening_stops_playing_at_that_step(app):
+    app.warm_up(2)
+    app.view.page.episode.pause_on["gate"].value = True  # the checkbox
+    app.set_speed(0)
+    app.play()
+    deadline = time.monotonic() + 60
+    while (app.playing or not app.episode.records) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    app.wait_idle()
+    last = app.episode.records[-1]
+    assert not app.playing and not app.episode.done
+    assert any(e.startswith("gate opened") for e in last.events)
+    assert "paused" in app.view.page.state.content
+
+
+def test_timeline_shows_an_earlier_step_from_the_records_without_stepping(app):
+    page = app.view.page
+    records = [app.step() for _ in range(30)]
+    qpos = app.stack.env.model is not None and app.episode.records[-1].body_xpos.copy()
+    page.timeline.slider.value = 10  # the slider, through the worker
+    app.wait_idle()
+    assert len(app.episode.records) == 30  # nothing ran
+    assert page.gauges.step.value == 10 and app.view.cursor == 10
+    assert len(app.view.scene.executed.points) == 9  # the path up to step 10
+    np.testing.assert_allclose(app.view.scene.executed.points[-1, 1], records[9].eef_pos, atol=1e-6)
+    x = page.plots.scores.data[0]
+    assert (x == 10).sum() == 3  # the cursor: step 10 repeated for a vertical line
+    assert "viewing step 10 of 30" in page.state.content
+    # a jump to an event moves the timeline there
+    label = next(o for o in page.timeline.jump.options if "gate opened" in o)
+    page.timeline.jump.value = label
+    app.wait_idle()
+    assert app.view.cursor == int(label.split(":")[0].split()[1])
+    # back to the end: live again; the next step continues the episode where it was
+    page.timeline.slider.value = 30
+    app.wait_idle()
+    assert app.view.cursor is None and page.gauges.step.value == 30
+    np.testing.assert_array_equal(app.episode.records[-1].body_xpos, qpos)
+    assert app.step().step == 30
+
+
+def test_switches_start_at_task_0_show_that_tasks_memory_and_leave_no_empty_recordings(app):
+    page = app.view.page
+    rec_dir = app.stack.recorder.config.directory
+    app.choose(task_id=2)  # warms up task 2 on its own (2 episodes, fixture)
+    assert "`spatial/2`" in page.memory.summary.content
+    assert app.memory.num_images("spatial/2") > 0 and page.memory.thumbs.visible
+    assert page.episode.transport.visible  # back after the warm-up
+    app.choose(suite="object")
+    assert app.choice.task_id == 0 and page.episode.task.value.startswith("0: ")
+    assert "`object/0`" in page.memory.summary.content
+    app.step()
+    app.choose(suite="spatial")
+    files = sorted(rec_dir.glob("*.rrd"))
+    from sct_core.recording.reader import read_recording
+
+    open_file = app.stack.recorder.path
+    assert [f for f in files if f != open_file and read_recording(f).num_steps == 0] == []
+    assert any(read_recording(f).num_steps == 1 for f in files)  # the stepped one is kept
+
+
+def test_warm_up_hides_play_and_step_while_it_runs(app):
+    seen = []
+    show = app.view.show_warm_up
+
+    def spy(done, total, key):
+        show(done, total, key)
+        seen.append((done, total, app.view.page.episode.transport.visible))
+
+    app.view.show_warm_up = spy
+    app.warm_up(2)
+    assert seen[0] == (0, 2, False) and seen[1] == (1, 2, False) and seen[-1][2] is True
+    assert any(line.kind == "warm-up" and "2/2" in line.text for line in app.view.log)
+
+
+def test_rerun_keeps_the_previous_outcome_on_the_page(app):
+    app.run_to_end()
+    app.rerun()
+    assert "previous run (purple): **" in app.view.page.previous.content
+    assert "steps" in app.view.page.previous.content

@@ -23,13 +23,30 @@ from sct_core.atomic import atomic_write_text
 from sct_core.config import TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
 from sct_core.envs.base import TaskSpec
 from sct_core.envs.factory import make_env
-from sct_core.evaluation.controls import control_names, control_rows, random_stop_pass
+from sct_core.evaluation.lock import FolderLockedError, OutputLock
 from sct_core.evaluation.paired import paired_stats, paired_table, paired_to_json
 from sct_core.evaluation.plots import sweep_plot
 from sct_core.evaluation.results import ResultsStore
-from sct_core.evaluation.rounds import EpisodeJob, RowRun, latest_per_episode, make_backend
+from sct_core.evaluation.rounds import (
+    EpisodeJob,
+    RowRun,
+    close_stacks,
+    latest_per_episode,
+    make_backend,
+    stack_for,
+)
+from sct_core.evaluation.stopping import FailFast, Interrupted, RunAborted, on_signals
 from sct_core.evaluation.tables import aggregate, detail_table, stats_to_json, table1
+from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
+from sct_core.preflight import (
+    SetupError,
+    check_cameras,
+    check_memory,
+    check_policy_server,
+    check_window,
+    check_writable,
+)
 from sct_core.runner import episode_seed
 from sct_core.stack import RunSpec
 from sct_core.warmup import WARMUP_PROTOCOL, bare_config, warmup_states
@@ -64,14 +81,18 @@ class EvalConfig:
     """Episodes per round; the memory is merged between rounds (part of the result's definition)."""
     base_seed: int = 0
     """Base of the per-episode seeds."""
-    controls: tuple[Literal["ab-alpha0", "ab-shuffled", "random-stop", "all"], ...] = ()
-    """Control rows after the module rows (sct_core/evaluation/controls.py): ab-alpha0, ab-shuffled,
-    random-stop (a second pass matched to row c's stop rate), or all."""
+    keep_errors: bool = False
+    """On resume, keep episodes that ended in error (default: run them again; errors are set-up
+    failures, not results)."""
+    fail_fast: int = 3
+    """Stop the run when its first N episodes all end in error with the same message (0: never)."""
 
     def __post_init__(self) -> None:
         for name in ("episodes_per_task", "workers", "round_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.fail_fast < 0:
+            raise ValueError(f"--fail-fast must be >= 0, got {self.fail_fast}")
 
 
 def _sweep_run() -> RunSpec:
@@ -169,6 +190,8 @@ _NOT_DEFINING = (
     "record_dir",
     "record_codec",
     "save_memory",
+    "keep_errors",
+    "fail_fast",
     "sct",
     "run",
     "cameras",
@@ -183,10 +206,36 @@ def _settings(cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]]) -> 
     return {**own, "rows": [[name, config_to_dict(sct), extra] for name, _, sct, extra in rows]}
 
 
-def run_rows(cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]]) -> tuple[list[dict], list[str]]:
+def check_setup(cfg: EvalConfig, rows, per_suite, memory: ExperienceMemory) -> None:
+    """Before the first episode (`SetupError` with one line): the policy server answers, the
+    --save-memory folder is writable, and per suite the stack builds (here, once: the in-process
+    backend reuses it), the SCT cameras are rendered, the window fits the step limits and the
+    memory matches the features and images of every row."""
+    run = cfg.run
+    if run.policy.name == "remote":
+        check_policy_server(run.policy.url)
+    if cfg.save_memory:
+        check_writable(cfg.save_memory, "--save-memory")
+    image_shape = (run.image_size, run.image_size, 3)
+    for suite, tasks in per_suite:
+        try:
+            stack = stack_for(run.replace(suite=suite, modules="none"))
+        except Exception as exc:  # noqa: BLE001 - whatever breaks the set-up, say it once, here
+            raise SetupError(f"cannot set up the run (suite {suite}): {type(exc).__name__}: {exc}") from None
+        for _, _, sct, _ in rows:
+            check_cameras(stack.env, sct)
+            check_window(sct, tasks, run.max_steps)
+            check_memory(memory, run.memory, features_for(stack.policy, sct).dim, image_shape)
+    if cfg.workers > 1 or cfg.backend == "ray":
+        close_stacks()  # the workers build their own
+
+
+def run_rows(
+    cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]]
+) -> tuple[list[dict], ExperienceMemory]:
     """Warm-up, then every row (name, modules, SCT settings, extra JSONL fields) from the warm-up
-    memory; returns the evaluated episodes' JSONL lines (latest per episode) and the error
-    messages."""
+    memory; returns the evaluated episodes' JSONL lines (latest per episode) and the last row's
+    memory."""
     run = cfg.run
     store = ResultsStore(cfg.out)
     memory = ExperienceMemory.load(run.memory) if run.memory else ExperienceMemory()
@@ -198,49 +247,61 @@ def run_rows(cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]]) -> t
         (name, _jobs(cfg, per_suite, name, modules, sct, run.protocol, _eval_inits(cfg), run.record), extra)
         for name, modules, sct, extra in rows
     ]
+    check_setup(cfg, rows, per_suite, memory)
     store.check_settings(_settings(cfg, rows))  # after the job lists: bad arguments leave no trace
     total = len(warm) + sum(len(j) for _, j, _ in row_jobs)
     backend = make_backend(cfg.backend, cfg.workers, cfg.ray_address)
     bar = tqdm(total=total, desc="episodes", unit="ep", dynamic_ncols=True)
-    errors: list[str] = []
+    fail_fast = FailFast(cfg.fail_fast)
 
     def progress(row: str):
         seen = {"n": 0, "ok": 0}
 
-        def on_result(line: dict) -> None:
+        def on_result(line: dict, fresh: bool) -> None:
             seen["n"] += 1
             seen["ok"] += line["outcome"] == "success"
             if line["outcome"] == "error":
-                errors.append(f"{line['episode_id']}: {line['error']}")
                 tqdm.write(f"error in {line['episode_id']}: {line['error']}", file=sys.stderr)
             bar.set_postfix_str(f"{row}: {seen['ok']}/{seen['n']} ok")
             bar.update(1)
+            if fresh:
+                fail_fast.see(line)
 
         return on_result
 
+    keep = cfg.keep_errors
     try:
-        if warm:
-            bar.set_description("warm-up")
-            memory = RowRun("warmup", warm, store, cfg.round_size).run(memory, backend, progress("warmup"))
-        last = memory
-        for name, jobs, extra in row_jobs:
-            bar.set_description(str(name))
-            run = RowRun(name, jobs, store, cfg.round_size, frozen=cfg.frozen_memory, extra=extra)
-            last = run.run(_copy(memory), backend, progress(name))
-    finally:
+        with on_signals():
+            if warm:
+                bar.set_description("warm-up")
+                warm_run = RowRun("warmup", warm, store, cfg.round_size, keep_errors=keep)
+                memory = warm_run.run(memory, backend, progress("warmup"))
+            last = memory
+            for name, jobs, extra in row_jobs:
+                bar.set_description(str(name))
+                run = RowRun(name, jobs, store, cfg.round_size, cfg.frozen_memory, extra, keep)
+                last = run.run(_copy(memory), backend, progress(name))
+    except BaseException as exc:
         bar.close()
-        backend.close()
-    if cfg.save_memory:
-        last.save(cfg.save_memory)
+        backend.close(kill=True)
+        if isinstance(exc, Interrupted):
+            ids = {(j.row, j.episode_id) for j in [*warm, *(j for _, js, _ in row_jobs for j in js)]}
+            kept = [e for e in latest_per_episode(store.read_episodes()) if e["outcome"] != "error"]
+            saved = {(e.get("row"), e["episode_id"]) for e in kept} & ids
+            exc.saved = f"{len(saved)}/{total}"
+        raise
+    bar.close()
+    backend.close()
     names = {name for name, _, _, _ in rows}
-    return [e for e in latest_per_episode(store.read_episodes()) if e["row"] in names], errors
+    return [e for e in latest_per_episode(store.read_episodes()) if e["row"] in names], last
 
 
-def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, errors, stats, tables: str) -> None:
+def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, stats, tables: str) -> None:
     store = ResultsStore(cfg.out)
     command = " ".join([prog, *argv])
     paired = paired_stats(episodes)  # each row vs the baseline row (none), when it ran
     tables = f"{tables}\n\n{paired_table(paired)}" if paired else tables
+    errors = [f"{e['episode_id']}: {e['error']}" for e in episodes if e["outcome"] == "error"]
     store.write_summary(
         {
             "command": command,
@@ -271,21 +332,43 @@ def _parse(cls, argv, prog):
         raise SystemExit(2) from None
 
 
+def execute(cfg: EvalConfig, rows, argv: list[str], prog: str, tables_of) -> int:
+    """Run the rows (under the output folder's lock), write summary.json and results.md
+    (`tables_of(episodes) -> (stats, markdown)`), then save the memory. Every way this stops
+    early is one line on stderr and a non-zero exit; what was written stays for a resume."""
+    try:
+        with OutputLock(cfg.out, command=prog):
+            episodes, last = run_rows(cfg, rows)
+            stats, tables = tables_of(episodes)
+            _write_outputs(cfg, argv, prog, episodes, stats, tables)
+            if cfg.save_memory:
+                last.save(cfg.save_memory)
+    except (ValueError, FolderLockedError) as exc:  # bad arguments or set-up, a folder in use
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2 if isinstance(exc, ValueError) else 1
+    except RunAborted as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # e.g. --save-memory's disk filled up after the summary was written
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    except Interrupted as exc:
+        saved = getattr(exc, "saved", "0/0")
+        print(f"interrupted: {saved} episodes saved, re-run the same command to resume", file=sys.stderr)
+        return 128 + exc.signum
+    return 0
+
+
 def eval_main(argv: list[str], prog: str = "vla-sct eval") -> int:
     cfg = _parse(EvalConfig, argv, prog)
     names = list(cfg.run.module_rows())
     rows = [(name, name, with_modules(cfg.run.sct, name), {}) for name in names]
-    rows += control_rows(cfg.run.sct, control_names(cfg.controls))
-    try:
-        episodes, errors = run_rows(cfg, rows)
-        episodes += random_stop_pass(cfg, episodes, run_rows)
-    except ValueError as exc:  # bad suite / tasks / state counts: say so without a traceback
-        print(f"{prog}: {exc}", file=sys.stderr)
-        return 2
-    stats = aggregate(episodes, baseline="none" if "none" in names else None)
-    tables = f"{table1(stats)}\n\n{detail_table(stats)}"
-    _write_outputs(cfg, argv, prog, episodes, errors, stats, tables)
-    return 0
+
+    def tables_of(episodes):
+        stats = aggregate(episodes, baseline="none" if "none" in names else None)
+        return stats, f"{table1(stats)}\n\n{detail_table(stats)}"
+
+    return execute(cfg, rows, argv, prog, tables_of)
 
 
 def resolve_param(param: str) -> str:
@@ -325,16 +408,13 @@ def sweep_main(argv: list[str], prog: str = "vla-sct sweep") -> int:
     except ValueError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
-    try:
-        episodes, errors = run_rows(cfg, rows)
-    except ValueError as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
-        return 2
-    stats = aggregate(episodes, baseline=None)
-    pooled = {s.row: s for s in stats if s.suite == "average"}
-    order = [name for name, _, _, _ in rows]
-    plot = sweep_plot(cfg.param, values, [pooled[r] for r in order], cfg.out / "sweep.png")
-    label = cfg.param
-    tables = f"{table1(stats, label)}\n\n{detail_table(stats, label)}\n\n![sweep]({plot.name})"
-    _write_outputs(cfg, argv, prog, episodes, errors, stats, tables)
-    return 0
+
+    def tables_of(episodes):
+        stats = aggregate(episodes, baseline=None)
+        pooled = {s.row: s for s in stats if s.suite == "average"}
+        order = [name for name, _, _, _ in rows]
+        plot = sweep_plot(cfg.param, values, [pooled[r] for r in order], cfg.out / "sweep.png")
+        label = cfg.param
+        return stats, f"{table1(stats, label)}\n\n{detail_table(stats, label)}\n\n![sweep]({plot.name})"
+
+    return execute(cfg, rows, argv, prog, tables_of)

@@ -208,10 +208,12 @@ class EpisodeRecorder:
         self._since_flush = 0
         self._stepped = 0  # steps recorded in the current episode
         self._last_time = (0, 0.0)  # step and sim time of the last record
+        self._files: dict[str, str] = {}  # episode id -> file name of its recording (forks name it)
 
     def on_episode_start(self, meta: EpisodeMeta) -> None:
         if self._rec is not None:
-            self._close(drop_empty=True)  # the previous episode never ended: keep what it wrote
+            # the previous episode never ended: keep what it wrote (nothing if it never stepped)
+            self._close(drop_empty=True)
         self.path = None
         if self.config.mode == "none":
             return
@@ -234,7 +236,12 @@ class EpisodeRecorder:
         view_point = scene.view_point(cameras[0]) if scene is not None else None
         self._blueprint = default_blueprint(cameras, view_point)
         rec.save(self.path, default_blueprint=self._blueprint)
-        rec.send_recording_name(f"{meta.suite} task {meta.task.task_id} init {meta.init_state}")
+        name = f"{meta.suite} task {meta.task.task_id} init {meta.init_state}"
+        if meta.parent_episode_id:
+            name += f" (fork at step {meta.fork_step})"
+            send_fork_property(rec, meta, self._files.get(meta.parent_episode_id, ""))
+        rec.send_recording_name(name)
+        self._files[meta.episode_id] = self.path.name
         rec.set_time(E.STEP, sequence=0)
         rec.set_time(E.SIM_TIME, duration=0.0)
         rec.log(E.META, rr.TextDocument(_json(self._meta), media_type=rr.MediaType.TEXT), static=True)
@@ -312,10 +319,10 @@ class EpisodeRecorder:
             return
         compact(path, self._blueprint, footer=self.config.footer)
 
-    def close(self) -> None:
-        """Stop recording the current episode (keeping what was written; an episode that was
-        started but never stepped leaves no file)."""
-        self._close(drop_empty=True)
+    def close(self, drop_empty: bool = False) -> None:
+        """Stop recording the current episode, keeping what was written (`drop_empty`: unless the
+        episode was started but never stepped, e.g. the app switching suites)."""
+        self._close(drop_empty)
 
     def _write(self) -> None:
         """Send the buffered steps and wait until they are in the file."""
@@ -336,6 +343,22 @@ class EpisodeRecorder:
         self._rec = None
         self._steps = None
         self._scene = None
+
+
+FORK_PROPERTY = "fork"  # recording property of a fork: parent_episode_id, parent_recording, fork_step
+
+
+def send_fork_property(rec: rr.RecordingStream, meta: EpisodeMeta, parent_file: str) -> None:
+    """The fork's recording property: the parent's episode id (= its recording id), the parent's
+    file name when this recorder wrote it (else ""), and the step the fork continues from."""
+    rec.send_property(
+        FORK_PROPERTY,
+        rr.AnyValues(
+            parent_episode_id=meta.parent_episode_id,
+            parent_recording=parent_file,
+            fork_step=int(meta.fork_step),
+        ),
+    )
 
 
 def compact(path: Path, blueprint: rrb.Blueprint, footer: bool = False) -> None:

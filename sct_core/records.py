@@ -115,6 +115,8 @@ class EpisodeMeta:
     config: dict = field(default_factory=dict)  # the SCT config as plain JSON-able values
     scene: SceneInfo | None = None  # what to draw / record (None only in hand-made metas)
     initial: FrameState | None = None  # the scene after the reset, before step 0
+    parent_episode_id: str = ""  # a fork's: the episode it was forked from ("" for a fresh one)
+    fork_step: int | None = None  # a fork's: the parent's step it continues from (its first step)
 
 
 class EpisodeObserver(Protocol):

@@ -30,6 +30,7 @@ import numpy as np
 from sct_core.config import SCTConfig, config_to_dict, modules_name
 from sct_core.controller import ControllerDecision, SCTController
 from sct_core.envs.base import Env, FrameState, Observation, TaskSpec
+from sct_core.fork import EpisodeSnapshot, fork_episode, restore_episode, take_snapshot
 from sct_core.memory import ExperienceMemory
 from sct_core.policies.base import Policy
 from sct_core.records import PROTOCOLS, EpisodeMeta, EpisodeObserver, EpisodeResult, StepRecord, episode_id
@@ -52,7 +53,23 @@ def find_task(env: Env, task_id: int) -> TaskSpec:
 
 
 class Episode:
-    """Drive one episode with `start()` then `step()` until `done`; read `result` at the end."""
+    """Drive one episode with `start()` then `step()` until `done`; read `result` at the end.
+    Between steps, `snapshot()` / `fork(snapshot)` / `restore(snapshot)` branch it (`sct_core.fork`)."""
+
+    # the episode's own state that a snapshot copies (besides obs and records)
+    _SNAPSHOT_FIELDS = (
+        "_rng",
+        "_steps",
+        "_perturbed",
+        "_gate_activated",
+        "_stopped",
+        "_first_goal",
+        "_grasp_end",
+        "_closing",
+        "_feats",
+        "_acts",
+        "_success_image",
+    )
 
     def __init__(
         self,
@@ -89,6 +106,8 @@ class Episode:
         self.records: list[StepRecord] = []
         self._result: EpisodeResult | None = None
         self._started = False
+        self.parent_episode_id, self.fork_step = "", None  # set on forks (`sct_core.fork`)
+        self._forks = 0
 
     # -- public --------------------------------------------------------------------------------
     @property
@@ -101,12 +120,15 @@ class Episode:
             raise RuntimeError("the episode is not finished yet")
         return self._result
 
-    def start(self) -> Observation | None:
-        """Reset env, policy and controller and notify observers; None if that failed (see result)."""
+    def start(self, snapshot: EpisodeSnapshot | None = None) -> Observation | None:
+        """Reset env, policy and controller (or, from `snapshot`, restore them) and notify
+        observers; None if that failed (see result)."""
         if self._started:
             raise RuntimeError("Episode.start() was already called")
         self._started = True
         self._t0 = time.perf_counter()
+        if snapshot is not None:
+            return self._start_from(snapshot)
         self._rng = np.random.default_rng(self.seed)
         self._steps = 0
         self._perturbed = 0
@@ -122,30 +144,59 @@ class Episode:
             self.obs = self.env.reset(self.task.task_id, self.init_state)
             self.policy.reset(self.task, self.seed)
             self.controller.reset(self.task, self.obs, self.env.action_spec)
-            meta = EpisodeMeta(
-                episode_id=self.episode_id,
-                env=self.env_name,
-                suite=self.env.suite,
-                task=self.task,
-                init_state=self.init_state,
-                seed=self.seed,
-                protocol=self.protocol,
-                modules=modules_name(self.controller.config),
-                config={**config_to_dict(self.controller.config), **self.meta_extra},
-                scene=self.env.scene_info(),
-                initial=FrameState(
-                    images=self.obs.images,
-                    body_xpos=self.env.data.xpos.copy(),
-                    body_xquat=self.env.data.xquat.copy(),
-                    eef_pos=np.array(self.obs.eef_pos, dtype=np.float64),
-                ),
-            )
-            for obs_ in self.observers:
-                obs_.on_episode_start(meta)
+            self._announce()
         except Exception as exc:  # noqa: BLE001 - any failure ends the episode as "error"
             self._finish("error", _describe(exc, "reset"))
             return None
         return self.obs
+
+    def _start_from(self, snapshot: EpisodeSnapshot) -> Observation | None:
+        try:
+            restore_episode(self, snapshot)
+            self._announce()
+        except Exception as exc:  # noqa: BLE001 - as a failed reset
+            self._finish("error", _describe(exc, "fork"))
+            return None
+        return self.obs
+
+    def snapshot(self) -> EpisodeSnapshot:
+        """This episode between steps (raises `SnapshotUnsupported` saying why if the env or the
+        policy cannot capture its state)."""
+        return take_snapshot(self)
+
+    def fork(self, snapshot: EpisodeSnapshot, **changes) -> Episode:
+        """A new started episode continuing from `snapshot` (`sct_core.fork.fork_episode`:
+        config=, memory=, observers=, episode_id=, meta_extra=)."""
+        return fork_episode(self, snapshot, **changes)
+
+    def restore(self, snapshot: EpisodeSnapshot) -> None:
+        """Rewind this episode to `snapshot` (observers are not told)."""
+        restore_episode(self, snapshot)
+
+    def _announce(self) -> None:
+        """Tell the observers the episode (or fork) starts from the current state."""
+        meta = EpisodeMeta(
+            episode_id=self.episode_id,
+            env=self.env_name,
+            suite=self.env.suite,
+            task=self.task,
+            init_state=self.init_state,
+            seed=self.seed,
+            protocol=self.protocol,
+            modules=modules_name(self.controller.config),
+            config={**config_to_dict(self.controller.config), **self.meta_extra},
+            scene=self.env.scene_info(),
+            initial=FrameState(
+                images=self.obs.images,
+                body_xpos=self.env.data.xpos.copy(),
+                body_xquat=self.env.data.xquat.copy(),
+                eef_pos=np.array(self.obs.eef_pos, dtype=np.float64),
+            ),
+            parent_episode_id=self.parent_episode_id,
+            fork_step=self.fork_step,
+        )
+        for obs_ in self.observers:
+            obs_.on_episode_start(meta)
 
     def step(self) -> StepRecord | None:
         """One control step: policy.act, controller.step, env.step, record, notify observers."""

@@ -127,7 +127,21 @@ class Env(Protocol):
     @property
     def clipped_actions(self) -> int: ...
 
+    def get_state(self) -> object:
+        """A snapshot of everything that shapes the env's future (physics, counters, controller
+        state), to continue from with `set_state`; raises `SnapshotUnsupported` if it cannot."""
+        ...
+
+    def set_state(self, state: object) -> None:
+        """Continue from a `get_state()` result exactly as the env it came from would have."""
+        ...
+
     def close(self) -> None: ...
+
+
+class SnapshotUnsupported(RuntimeError):
+    """An env or policy cannot snapshot its state (e.g. a remote policy): forks are refused
+    with this message."""
 
 
 def validate_action(action, name: str = "action") -> np.ndarray:

@@ -22,6 +22,7 @@ from sct_core.envs.base import ActionSpec, Observation, SceneInfo, TaskSpec, val
 from sct_core.envs.libero_render import CAMERA_ALIASES, RENDER_QUALITIES, LiberoCameras
 from sct_core.envs.libero_state import PrivilegedState
 from sct_core.envs.libero_tasks import NUM_WAIT_STEPS, WAIT_ACTION, canonical_suite, import_libero, load_tasks
+from sct_core.envs.snapshot import PhysicsSnapshot, robosuite_state, set_robosuite_state
 
 _CONTROL_FREQ = 20
 _OSC_POS_SCALE = 0.05  # robosuite OSC_POSE output_max for position, metres per unit action
@@ -179,6 +180,30 @@ class LiberoEnv:
         scene.env.step(clipped)
         self._step += 1
         return self._observe()
+
+    def get_state(self) -> dict:
+        """Everything that shapes this env's future: MuJoCo's integration state (robosuite runs
+        `mj_forward` before every physics step, so no step is repeated on restore), robosuite's
+        controller, robot and gripper-ramp state, and this adapter's counters."""
+        scene = self._require_scene()
+        return {
+            "physics": PhysicsSnapshot.take(scene.model, scene.data, None),
+            "robosuite": robosuite_state(scene.env.env),
+            "task_id": self._task.task_id,
+            "step": self._step,
+            "clipped": self._clipped,
+            "table_z": self._table_z.copy(),
+        }
+
+    def set_state(self, state: dict) -> None:
+        """Continue from `get_state()`'s result (rebuilding the task's scene if another is loaded)."""
+        task_id = int(state["task_id"])
+        scene = self._scene_for(task_id)
+        self._task = self._tasks[task_id]
+        state["physics"].restore(scene.model, scene.data)
+        set_robosuite_state(scene.env.env, state["robosuite"])
+        self._step, self._clipped = int(state["step"]), int(state["clipped"])
+        self._table_z = state["table_z"].copy()
 
     def goal_holds(self) -> bool:
         """LIBERO's own BDDL success check (the conjunction of the task's goal predicates)."""

@@ -23,6 +23,7 @@ from sct_core.atomic import atomic_write_text
 from sct_core.config import TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
 from sct_core.envs.base import TaskSpec
 from sct_core.envs.factory import make_env
+from sct_core.evaluation.controls import control_names, control_rows, random_stop_pass
 from sct_core.evaluation.lock import FolderLockedError, OutputLock
 from sct_core.evaluation.paired import paired_stats, paired_table, paired_to_json
 from sct_core.evaluation.plots import sweep_plot
@@ -81,6 +82,9 @@ class EvalConfig:
     """Episodes per round; the memory is merged between rounds (part of the result's definition)."""
     base_seed: int = 0
     """Base of the per-episode seeds."""
+    controls: tuple[Literal["ab-alpha0", "ab-shuffled", "random-stop", "all"], ...] = ()
+    """Control rows after the module rows (sct_core/evaluation/controls.py): ab-alpha0, ab-shuffled,
+    random-stop (a second pass matched to row c's stop rate), or all."""
     keep_errors: bool = False
     """On resume, keep episodes that ended in error (default: run them again; errors are set-up
     failures, not results)."""
@@ -339,6 +343,7 @@ def execute(cfg: EvalConfig, rows, argv: list[str], prog: str, tables_of) -> int
     try:
         with OutputLock(cfg.out, command=prog):
             episodes, last = run_rows(cfg, rows)
+            episodes += random_stop_pass(cfg, episodes, run_rows)
             stats, tables = tables_of(episodes)
             _write_outputs(cfg, argv, prog, episodes, stats, tables)
             if cfg.save_memory:
@@ -363,6 +368,7 @@ def eval_main(argv: list[str], prog: str = "vla-sct eval") -> int:
     cfg = _parse(EvalConfig, argv, prog)
     names = list(cfg.run.module_rows())
     rows = [(name, name, with_modules(cfg.run.sct, name), {}) for name in names]
+    rows += control_rows(cfg.run.sct, control_names(cfg.controls))
 
     def tables_of(episodes):
         stats = aggregate(episodes, baseline="none" if "none" in names else None)

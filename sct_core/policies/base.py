@@ -6,7 +6,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from sct_core.envs.base import Observation, TaskSpec
+from sct_core.envs.base import Observation, SnapshotUnsupported, TaskSpec
+
+__all__ = ["FeatureExtractor", "Policy", "SnapshotUnsupported"]
 
 
 @runtime_checkable
@@ -17,6 +19,15 @@ class Policy(Protocol):
 
     def act(self, obs: Observation) -> np.ndarray:
         """Return a 7-D action (see `sct_core.envs.base`)."""
+        ...
+
+    def get_state(self) -> object:
+        """What shapes the policy's next actions (plan, RNG, queued action chunk), for forking an
+        episode; raises `SnapshotUnsupported` (saying why) when it cannot be captured."""
+        ...
+
+    def set_state(self, state: object) -> None:
+        """Continue from a `get_state()` result."""
         ...
 
 

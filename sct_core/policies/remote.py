@@ -27,7 +27,7 @@ import httpcore
 import httpx
 import numpy as np
 
-from sct_core.envs.base import ActionSpec, Observation, TaskSpec
+from sct_core.envs.base import ActionSpec, Observation, SnapshotUnsupported, TaskSpec
 from sct_core.policies.openvla_conventions import RESIZE_MODES, check_action, gripper_to_env, preprocess_image
 from sct_core.policies.openvla_protocol import decode_answer, encode_request, episode_payload, state_payload
 
@@ -124,6 +124,15 @@ class RemotePolicy:
 
     def close(self) -> None:
         self._client.close()
+
+    def get_state(self) -> object:
+        raise SnapshotUnsupported(
+            f"remote policy at {self.config.url}: the server's state (its session, any queued action "
+            "chunk or sampling RNG) cannot be captured, so its episodes cannot be forked"
+        )
+
+    def set_state(self, state: object) -> None:
+        self.get_state()
 
     # --- transport ----------------------------------------------------------------------------
     def _post(self, body: bytes) -> httpx.Response:

@@ -24,6 +24,7 @@ VLA may or may not behave like this.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,7 @@ from sct_core.policies.scripted_plans import CLOSE, OPEN, Move, held, plan
 from sct_core.rotations import quat_conjugate, quat_log, quat_multiply, quat_normalize
 
 POST_SUCCESS = ("hold", "regrasp", "drift")
+_FIXED = ("spec", "config")  # set at construction; not part of an episode's state
 
 
 @dataclass(frozen=True)
@@ -135,6 +137,15 @@ class ScriptedPolicy:
             action = self._servo(obs, move)
         self._steps += 1
         return np.clip(action, self.spec.low, self.spec.high)
+
+    def get_state(self) -> dict:
+        """The episode's plan, counters and RNG (everything but the fixed spec and config)."""
+        if self._task is None:
+            raise RuntimeError("call reset(task, seed) before get_state()")
+        return copy.deepcopy({k: v for k, v in vars(self).items() if k not in _FIXED})
+
+    def set_state(self, state: dict) -> None:
+        vars(self).update(copy.deepcopy(state))
 
     # --- planning -----------------------------------------------------------------------------
     def _current_move(self, obs: Observation) -> Move | None:

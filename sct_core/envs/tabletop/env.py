@@ -15,6 +15,7 @@ import numpy as np
 
 from sct_core.envs.base import ActionSpec, Observation, SceneInfo, TaskSpec, validate_action
 from sct_core.envs.rendering import close_renderer
+from sct_core.envs.snapshot import PhysicsSnapshot, integration_state
 from sct_core.envs.tabletop import predicates as P
 from sct_core.envs.tabletop.robot import FINGER_OPEN, HOME_QPOS, ArmController
 from sct_core.envs.tabletop.scene import (
@@ -111,6 +112,7 @@ class TabletopEnv:
         self._task: TaskSpec | None = None
         self._step = 0
         self._clipped = 0
+        self._before_last: np.ndarray | None = None  # integration state before the last mj_step
 
     # --- Env protocol -------------------------------------------------------------------------
     @property
@@ -154,8 +156,7 @@ class TabletopEnv:
         d.ctrl[self._arm.arm_act] = d.qpos[self._arm.qpos_ids]
         d.ctrl[self._arm.finger_act] = FINGER_OPEN
         mujoco.mj_forward(m, d)
-        for _ in range(SETTLE_STEPS):
-            mujoco.mj_step(m, d)
+        self._physics_steps(SETTLE_STEPS)
         d.time = 0.0
         self._step = 0
         self._clipped = 0
@@ -168,10 +169,35 @@ class TabletopEnv:
         clipped = np.clip(a, self.action_spec.low, self.action_spec.high)
         self._clipped += int(np.any(clipped != a))
         self._arm.apply(self._data, clipped[:3] * POS_SCALE, clipped[3:6] * ROT_SCALE, float(clipped[6]))
-        for _ in range(SUBSTEPS):
-            mujoco.mj_step(self._model, self._data)
+        self._physics_steps(SUBSTEPS)
         self._step += 1
         return self._observe()
+
+    def _physics_steps(self, n: int) -> None:
+        for _ in range(n - 1):
+            mujoco.mj_step(self._model, self._data)
+        self._before_last = integration_state(self._model, self._data)  # for get_state
+        mujoco.mj_step(self._model, self._data)
+
+    def get_state(self) -> dict:
+        """Everything that shapes this env's future (see `sct_core.envs.snapshot`)."""
+        if self._task is None:
+            raise RuntimeError("call reset(task_id, init_state) before get_state()")
+        physics = PhysicsSnapshot.take(self._model, self._data, self._before_last)
+        return {
+            "physics": physics,
+            "task_id": self._task.task_id,
+            "step": self._step,
+            "clipped": self._clipped,
+        }
+
+    def set_state(self, state: dict) -> None:
+        """Continue from `get_state()`'s result exactly as the env it came from would have."""
+        physics: PhysicsSnapshot = state["physics"]
+        physics.restore(self._model, self._data)
+        self._task = self._tasks[int(state["task_id"])]
+        self._step, self._clipped = int(state["step"]), int(state["clipped"])
+        self._before_last = physics.before_last_step.copy()
 
     def goal_holds(self) -> bool:
         if self._task is None:

@@ -100,6 +100,9 @@ class EpisodeResult:
     wall_time_s: float
     error: str = ""
     config: dict = field(default_factory=dict)
+    counterfactual: dict = field(
+        default_factory=dict
+    )  # eval --counterfactual's branch (evaluation/counterfactual.py)
 
 
 @dataclass(frozen=True)

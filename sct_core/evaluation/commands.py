@@ -24,6 +24,11 @@ from sct_core.config import TUNABLES, SCTConfig, config_to_dict, get_path, repla
 from sct_core.envs.base import TaskSpec
 from sct_core.envs.factory import make_env
 from sct_core.evaluation.controls import control_names, control_rows, random_stop_pass
+from sct_core.evaluation.counterfactual import (
+    counterfactual_stats,
+    counterfactual_to_json,
+    with_counterfactual_table,
+)
 from sct_core.evaluation.lock import FolderLockedError, OutputLock
 from sct_core.evaluation.paired import paired_stats, paired_table, paired_to_json
 from sct_core.evaluation.plots import sweep_plot
@@ -90,6 +95,9 @@ class EvalConfig:
     failures, not results)."""
     fail_fast: int = 3
     """Stop the run when its first N episodes all end in error with the same message (0: never)."""
+    counterfactual: bool = False
+    """For every episode where the gate opened or the controller stopped, also run it on from that
+    step with the modules off and count whether SCT helped, hurt or changed nothing."""
 
     def __post_init__(self) -> None:
         for name in ("episodes_per_task", "workers", "round_size"):
@@ -156,6 +164,7 @@ def _jobs(
             task_id=t,
             init_state=n,
             seed=episode_seed(s, t, n, cfg.base_seed),
+            counterfactual=cfg.counterfactual and modules != "none",
         )
         for i, (s, t, n) in enumerate(specs)
     ]
@@ -305,6 +314,7 @@ def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, stats,
     command = " ".join([prog, *argv])
     paired = paired_stats(episodes)  # each row vs the baseline row (none), when it ran
     tables = f"{tables}\n\n{paired_table(paired)}" if paired else tables
+    tables = with_counterfactual_table(tables, episodes)
     errors = [f"{e['episode_id']}: {e['error']}" for e in episodes if e["outcome"] == "error"]
     store.write_summary(
         {
@@ -322,6 +332,7 @@ def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, stats,
             "sct": config_to_dict(cfg.run.sct),
             "rows": stats_to_json(stats),
             "paired": paired_to_json(paired),
+            "counterfactual": counterfactual_to_json(counterfactual_stats(episodes)),
         }
     )
     atomic_write_text(cfg.out / "results.md", f"Command: `{command}`\n\n{tables}\n")

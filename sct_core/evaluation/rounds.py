@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from sct_core.config import SCTConfig
 from sct_core.controller import SCTController
+from sct_core.evaluation.counterfactual import run_with_branch
 from sct_core.evaluation.results import ResultsStore, result_to_json
 from sct_core.memory import ExperienceMemory
 from sct_core.records import EpisodeResult, episode_id, task_key
@@ -37,6 +38,7 @@ class EpisodeJob:
     task_id: int
     init_state: int
     seed: int
+    counterfactual: bool = False  # also run the modules-off branch (evaluation/counterfactual.py)
 
     @property
     def task_key(self) -> str:
@@ -109,7 +111,8 @@ def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, E
         )
     except Exception as exc:  # noqa: BLE001 - a broken set-up is one failed episode, not a dead run
         return _setup_error(job, f"setup: {type(exc).__name__}: {exc}"), ExperienceMemory()
-    return episode.run(), episode.memory_delta()
+    result = run_with_branch(episode) if job.counterfactual else episode.run()
+    return result, episode.memory_delta()
 
 
 def _setup_error(job: EpisodeJob, message: str) -> EpisodeResult:

@@ -43,6 +43,7 @@ from sct_core.evaluation.rounds import (
 )
 from sct_core.evaluation.stopping import FailFast, Interrupted, RunAborted, on_signals
 from sct_core.evaluation.tables import aggregate, detail_table, stats_to_json, table1
+from sct_core.evaluation.traces import TRACE_PARTS, TRACES_FILE, merge_traces
 from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
 from sct_core.preflight import (
@@ -141,7 +142,15 @@ def _tasks_of(cfg: EvalConfig) -> list[tuple[str, list[TaskSpec]]]:
 
 
 def _jobs(
-    cfg: EvalConfig, per_suite, row: str, modules: str, sct: SCTConfig, protocol: str, inits_of, record: str
+    cfg: EvalConfig,
+    per_suite,
+    row: str,
+    modules: str,
+    sct: SCTConfig,
+    protocol: str,
+    inits_of,
+    record: str,
+    trace_dir: Path | None = None,
 ) -> list[EpisodeJob]:
     """One row's episodes, interleaved (init state, suite, task) so every round spans the tasks."""
     specs = []
@@ -164,6 +173,7 @@ def _jobs(
             task_id=t,
             init_state=n,
             seed=episode_seed(s, t, n, cfg.base_seed),
+            trace_dir=None if trace_dir is None else str(trace_dir),
             counterfactual=cfg.counterfactual and modules != "none",
         )
         for i, (s, t, n) in enumerate(specs)
@@ -256,13 +266,19 @@ def run_rows(
     bare = bare_config(run.sct)
     warm = _jobs(cfg, per_suite, "warmup", "none", bare, WARMUP_PROTOCOL, _warmup_inits(cfg), "none")
     warm = warm if run.warmup_episodes else []
+    parts = cfg.out / TRACE_PARTS
     row_jobs = [
-        (name, _jobs(cfg, per_suite, name, modules, sct, run.protocol, _eval_inits(cfg), run.record), extra)
+        (
+            name,
+            _jobs(cfg, per_suite, name, modules, sct, run.protocol, _eval_inits(cfg), run.record, parts),
+            extra,
+        )
         for name, modules, sct, extra in rows
     ]
     check_setup(cfg, rows, per_suite, memory)
     store.check_settings(_settings(cfg, rows))  # after the job lists: bad arguments leave no trace
     total = len(warm) + sum(len(j) for _, j, _ in row_jobs)
+    parts.mkdir(parents=True, exist_ok=True)
     backend = make_backend(cfg.backend, cfg.workers, cfg.ray_address)
     bar = tqdm(total=total, desc="episodes", unit="ep", dynamic_ncols=True)
     fail_fast = FailFast(cfg.fail_fast)
@@ -305,6 +321,7 @@ def run_rows(
         raise
     bar.close()
     backend.close()
+    merge_traces(parts, cfg.out / TRACES_FILE)
     names = {name for name, _, _, _ in rows}
     return [e for e in latest_per_episode(store.read_episodes()) if e["row"] in names], last
 

@@ -15,11 +15,13 @@ import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from sct_core.config import SCTConfig
 from sct_core.controller import SCTController
 from sct_core.evaluation.counterfactual import run_with_branch
 from sct_core.evaluation.results import ResultsStore, result_to_json
+from sct_core.evaluation.traces import TraceRecorder
 from sct_core.memory import ExperienceMemory
 from sct_core.records import EpisodeResult, episode_id, task_key
 from sct_core.runner import episode_result
@@ -38,6 +40,7 @@ class EpisodeJob:
     task_id: int
     init_state: int
     seed: int
+    trace_dir: str | None = None  # per-step traces go to <trace_dir>/<episode id>.parquet
     counterfactual: bool = False  # also run the modules-off branch (evaluation/counterfactual.py)
 
     @property
@@ -98,12 +101,13 @@ def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, E
     try:
         stack = stack_for(job.spec)
         recorder = build_recorder(job.spec)
+        traces = TraceRecorder() if job.trace_dir else None
         episode = stack.episode(
             job.task_id,
             job.init_state,
             job.seed,
             controller=controller_for(job, stack, memory),
-            observers=[recorder] if recorder is not None else [],
+            observers=[o for o in (recorder, traces) if o is not None],
             protocol=job.spec.protocol,
             episode_id=job.episode_id,
             max_steps=job.spec.max_steps,
@@ -112,6 +116,8 @@ def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, E
     except Exception as exc:  # noqa: BLE001 - a broken set-up is one failed episode, not a dead run
         return _setup_error(job, f"setup: {type(exc).__name__}: {exc}"), ExperienceMemory()
     result = run_with_branch(episode) if job.counterfactual else episode.run()
+    if traces is not None and traces.episodes:
+        traces.write(Path(job.trace_dir) / f"{job.episode_id}.parquet")
     return result, episode.memory_delta()
 
 

@@ -100,9 +100,8 @@ class EpisodeResult:
     wall_time_s: float
     error: str = ""
     config: dict = field(default_factory=dict)
-    counterfactual: dict = field(
-        default_factory=dict
-    )  # eval --counterfactual's branch (evaluation/counterfactual.py)
+    # eval --counterfactual's modules-off branch, {} without one (evaluation/counterfactual.py)
+    counterfactual: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -16,8 +17,19 @@ import viser
 from app.layout import build_page
 from app.session import EpisodeChoice, Session, SessionOptions
 from app.view import SCENE_HZ, AppView
-from sct_core.envs.factory import suites_for
-from sct_core.stack import RunSpec
+from sct_core.envs.factory import make_env, suites_for
+from sct_core.memory import ExperienceMemory, MemoryFileError
+from sct_core.preflight import (
+    SetupError,
+    check_cameras,
+    check_choice,
+    check_memory,
+    check_policy_server,
+    check_port_free,
+    check_window,
+    exposure_warning,
+)
+from sct_core.stack import RunSpec, default_memory_path
 
 APP_WARMUP_EPISODES = 4
 
@@ -46,6 +58,9 @@ class AppConfig:
     """Add each successful episode to the memory (off: re-runs see the same memory)."""
     scene_hz: float = SCENE_HZ
     """3-D view redraws per second while playing (1 keeps software WebGL responsive; GPU browsers: 10)."""
+    memory_reset: bool = False
+    """Start with an empty memory: the memory file is renamed aside (to FILE.reset-<time>), never
+    overwritten. Without it, an unreadable or incompatible memory file stops the app."""
 
     def __post_init__(self) -> None:
         self.run.single("the app")
@@ -77,8 +92,11 @@ def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
 def serve(cfg: AppConfig) -> Iterator[tuple[Session, str]]:
     """Start the page on `cfg.host:cfg.port` (port 0: a free one); yield the session and the URL;
     close both on exit. Used by `main`, the tests and the benchmark."""
+    check_port_free(cfg.host, cfg.port)
     server = viser.ViserServer(host=cfg.host, port=cfg.port, label="vla-sct", verbose=False)
     try:
+        if cfg.port and server.get_port() != cfg.port:  # taken since the check: viser moved on
+            check_port_free(cfg.host, cfg.port)
         session = create_app(server, cfg)
         try:
             yield session, f"http://{cfg.host}:{server.get_port()}"
@@ -88,13 +106,76 @@ def serve(cfg: AppConfig) -> Iterator[tuple[Session, str]]:
         server.stop()
 
 
+def check_start(cfg: AppConfig, prog: str) -> str | None:
+    """Before the server starts (`SetupError`, one line): task and initial state, window, cameras,
+    the memory file (`--memory-reset` moves it aside), the port. Returns why the remote policy
+    server cannot be reached (the app still starts and shows it), else None."""
+    run = cfg.run
+    env = make_env(run.env, run.suite, cameras=())
+    try:
+        task = check_choice(env.tasks(), cfg.task, cfg.init_state)
+    finally:
+        env.close()
+    check_window(run.sct, [task], run.max_steps)
+    check_cameras(run.env_cameras(), run.sct)
+    check_port_free(cfg.host, cfg.port)  # before --memory-reset moves anything
+    path = run.memory or default_memory_path(run.env, run.suite)
+    if cfg.memory_reset and path.exists():
+        aside = path.with_name(f"{path.name}.reset-{time.strftime('%Y%m%d-%H%M%S')}")
+        path.rename(aside)
+        print(
+            f"{prog}: --memory-reset: moved {path} to {aside}; starting with an empty memory", file=sys.stderr
+        )
+    elif path.exists():
+        try:
+            ExperienceMemory.load(path)
+        except MemoryFileError as exc:
+            raise SetupError(f"{exc}; move it away, or pass --memory-reset to start empty") from None
+    if run.policy.name == "remote":
+        try:
+            check_policy_server(run.policy.url)
+        except SetupError as exc:
+            return str(exc)
+    return None
+
+
+def started(cfg: AppConfig, session: Session, unreachable: str | None, prog: str) -> bool:
+    """Once the stack is built: False (and one line) if the memory does not fit its features or
+    images; else show an unreachable policy server on the page, or start the warm-up."""
+    image = (cfg.run.image_size, cfg.run.image_size, 3)
+    try:
+        check_memory(session.memory, session.memory_path, session.stack.features.dim, image)
+    except SetupError as exc:
+        print(f"{prog}: {exc}; pass --memory-reset to start empty", file=sys.stderr)
+        return False
+    if unreachable:
+        session.view.show_error(unreachable)
+    elif cfg.run.warmup_episodes > 0 and session.needs_warm_up():
+        session.request_warm_up()
+    return True
+
+
 def main(argv: list[str], prog: str) -> int:
-    cfg = tyro.cli(AppConfig, args=argv, prog=prog)
-    with serve(cfg) as (session, url):
-        if cfg.run.warmup_episodes > 0 and session.needs_warm_up():
-            session.request_warm_up()
-        print(f"vla-sct app: open {url}  (Ctrl+C to quit)", flush=True)
-        with contextlib.suppress(KeyboardInterrupt):
-            while True:
-                time.sleep(1.0)
+    try:
+        cfg = tyro.cli(AppConfig, args=argv, prog=prog)
+        unreachable = check_start(cfg, prog)
+    except ValueError as exc:  # a bad flag value or set-up: one line, before the server starts
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    warning = exposure_warning(cfg.host, "this app (and the policy it runs)")
+    if warning:
+        print(f"{prog}: warning: {warning}", file=sys.stderr)
+    if unreachable:
+        print(f"{prog}: warning: {unreachable}", file=sys.stderr)
+    try:
+        with serve(cfg) as (session, url):
+            if not started(cfg, session, unreachable, prog):
+                return 2
+            print(f"vla-sct app: open {url}  (Ctrl+C to quit)", flush=True)
+            with contextlib.suppress(KeyboardInterrupt):
+                while True:
+                    time.sleep(1.0)
+    except SetupError as exc:  # the port was taken while the page started
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
     return 0

@@ -22,7 +22,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from sct_core.config import SCTConfig
-from sct_core.envs.base import Env, TaskSpec
+from sct_core.envs.base import TaskSpec
 from sct_core.memory import ExperienceMemory
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -32,17 +32,35 @@ class SetupError(ValueError):
     """A run that cannot work as set up; the message is one line naming what to change."""
 
 
-def check_cameras(env: Env, config: SCTConfig) -> None:
-    """The feature and termination cameras are among those the env renders."""
+def check_cameras(rendered: tuple[str, ...], config: SCTConfig) -> None:
+    """The feature and termination cameras are among the `rendered` ones."""
     for flag, camera in (
         ("--sct.feature-camera", config.feature_camera),
         ("--sct.termination-camera", config.termination_camera),
     ):
-        if camera not in env.camera_names:
+        if camera not in rendered:
             raise SetupError(
                 f"{flag} {camera!r} is not rendered (the env renders "
-                f"{', '.join(env.camera_names) or 'none'}); add it to --cameras or choose one of those"
+                f"{', '.join(rendered) or 'none'}); add it to --cameras or choose one of those"
             )
+
+
+def check_choice(tasks: list[TaskSpec], task_id: int, init_state: int) -> TaskSpec:
+    """The task `--task` names, with `--init-state` among its stored initial states."""
+    by_id = {t.task_id: t for t in tasks}
+    if task_id not in by_id:
+        ids = sorted(by_id)
+        choices = (
+            f"{ids[0]}..{ids[-1]}" if ids == list(range(ids[0], ids[-1] + 1)) else ", ".join(map(str, ids))
+        )
+        raise SetupError(f"--task must be in {choices} (the tasks of suite {tasks[0].suite}), got {task_id}")
+    task = by_id[task_id]
+    if not 0 <= init_state < task.num_init_states:
+        raise SetupError(
+            f"--init-state must be in 0..{task.num_init_states - 1} (the initial states of task "
+            f"{task.key}), got {init_state}"
+        )
+    return task
 
 
 def check_window(config: SCTConfig, tasks: Iterable[TaskSpec], max_steps: int | None = None) -> None:
@@ -60,7 +78,7 @@ def check_window(config: SCTConfig, tasks: Iterable[TaskSpec], max_steps: int | 
 def check_memory(memory: ExperienceMemory, path: Path | None, feature_dim: int, image_shape) -> None:
     """Every task of `memory` (loaded from `path`) has features of `feature_dim` values and success
     images of `image_shape` (H, W, 3): what this run produces. `feature_dim` < 0: not known yet."""
-    name = f"--memory {path}" if path is not None else "the memory"
+    name = str(path) if path is not None else "the memory"
     for key in memory.tasks():
         feats = memory.features(key)
         if feature_dim >= 0 and memory.num_steps(key) and feats.shape[1] != feature_dim:

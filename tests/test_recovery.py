@@ -15,6 +15,7 @@ import json
 import logging
 import os
 import re
+import signal
 import socket
 import struct
 import subprocess
@@ -420,3 +421,141 @@ def test_a_live_pid_that_is_not_the_holder_does_not_keep_the_lock(tmp_path):
 )
 def test_calibrate_rejects_out_of_range_choices_in_one_line(args, message):
     _one_line_error(_cli("calibrate", *args, timeout=60), "vla-sct calibrate: ", message)
+
+
+# --- items 9-13: `vla-sct app` start-up: one line before the page starts, never a lost file ---------
+def _app(*args: str, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [str(VLA_SCT), "app", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})},
+        cwd=REPO,
+    )
+
+
+class RunningApp:
+    """`vla-sct app` in a subprocess, up once it prints its URL; stopped with Ctrl+C (SIGINT)."""
+
+    def __init__(self, *args: str, env: dict | None = None):
+        self.proc = subprocess.Popen(
+            [str(VLA_SCT), "app", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})},
+            cwd=REPO,
+        )
+        self.url = None
+        try:
+            for line in self.proc.stdout:
+                if "vla-sct app: open " in line:
+                    self.url = line.split("open ", 1)[1].split()[0]
+                    break
+        finally:
+            if self.url is None:
+                self.proc.kill()
+        assert self.url, self.proc.communicate()[1]
+
+    def stop(self) -> tuple[str, str]:
+        self.proc.send_signal(signal.SIGINT)
+        out, err = self.proc.communicate(timeout=60)
+        return out, err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["--init-state", "50"],
+            "--init-state must be in 0..49 (the initial states of task spatial/0), got 50",
+        ),
+        (
+            ["--init-state", "-1"],
+            "--init-state must be in 0..49 (the initial states of task spatial/0), got -1",
+        ),
+        (["--task", "99"], "--task must be in 0..7 (the tasks of suite spatial), got 99"),
+        (["--suite", "long", "--task", "6"], "--task must be in 0..5 (the tasks of suite long), got 6"),
+        (
+            ["--sct.window", "221"],
+            "--sct.window 221 is longer than the step limit of task spatial/0, 220 steps",
+        ),
+        (["--max-steps", "30", "--sct.window", "31"], "step limit of task spatial/0, 30 steps (--max-steps)"),
+    ],
+)
+@pytest.mark.timeout(120)
+def test_app_rejects_out_of_range_choices_before_the_page_starts(args, message):
+    _one_line_error(_app(*args, "--port", "0"), "vla-sct app: ", message)
+
+
+@pytest.mark.timeout(300)
+def test_app_with_an_unreadable_memory_file_stops_and_keeps_it(tmp_path):
+    bad = tmp_path / "memory.npz"
+    bad.write_bytes(b"hello, not a zip")
+    proc = _app("--memory", str(bad), "--port", "0")
+    _one_line_error(proc, f"vla-sct app: {bad}: not a memory .npz", "pass --memory-reset to start empty")
+    assert bad.read_bytes() == b"hello, not a zip"
+
+    cache = tmp_path / "cache"  # the default file of the suite, in the cache folder
+    default = cache / "vla-sct" / "memory-embedded-spatial.npz"
+    default.parent.mkdir(parents=True)
+    default.write_bytes(b"")
+    proc = _app("--port", "0", env={"XDG_CACHE_HOME": str(cache)})
+    _one_line_error(proc, f"{default}: empty file (0 bytes)")
+    assert default.exists() and default.read_bytes() == b""
+
+    # an incompatible one (features of size 8; the run's are 16x16 grayscale = 256)
+    mem = ExperienceMemory()
+    mem.extend("spatial/0", np.ones((5, 8)), np.zeros((5, 7)))
+    other = mem.save(tmp_path / "other.npz")
+    before = other.read_bytes()
+    proc = _app("--memory", str(other), "--port", "0", "--warmup-episodes", "0", timeout=180)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"vla-sct app: {other}: task 'spatial/0' holds features of shape (5, 8)" in proc.stderr
+    assert "have size 256" in proc.stderr and other.read_bytes() == before
+
+    # --memory-reset: starts empty, the old file moved aside unchanged
+    app = RunningApp("--memory", str(bad), "--memory-reset", "--port", "0", "--warmup-episodes", "0")
+    _, err = app.stop()
+    aside = [p for p in tmp_path.glob("memory.npz.reset-*")]
+    assert len(aside) == 1 and aside[0].read_bytes() == b"hello, not a zip" and not bad.exists()
+    assert f"--memory-reset: moved {bad} to {aside[0]}; starting with an empty memory" in err
+
+
+@pytest.mark.timeout(300)
+def test_app_on_a_taken_port_fails_and_port_0_picks_a_free_one():
+    taken = socket.create_server(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    try:
+        proc = _app("--port", str(port))
+        _one_line_error(proc, f"vla-sct app: port {port} is in use", "--port 0 for any free one")
+        app = RunningApp("--port", "0", "--warmup-episodes", "0", "--host", "0.0.0.0")
+        _, err = app.stop()
+    finally:
+        taken.close()
+    assert not app.url.endswith(f":{port}")
+    assert "warning: binding 0.0.0.0: anyone on your network can drive this app" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.timeout(300)
+def test_app_with_a_dead_policy_server_says_so_on_the_page_and_in_the_console():
+    from app.main import AppConfig, check_start, serve, started
+    from sct_core.stack import PolicySpec, RunSpec
+
+    dead = "http://127.0.0.1:9"
+    app = RunningApp("--policy", "remote", "--url", dead, "--port", "0")
+    _, err = app.stop()
+    lines = [line for line in err.splitlines() if "no policy server answers" in line]
+    assert len(lines) == 1 and lines[0].startswith("vla-sct app: warning: --policy remote: no policy server")
+    assert "Traceback" not in err
+
+    run = RunSpec(policy=PolicySpec(name="remote", url=dead), image_size=64, record="none", warmup_episodes=4)
+    cfg = AppConfig(run=run, port=0)
+    reason = check_start(cfg, "vla-sct app")
+    assert reason.startswith(f"--policy remote: no policy server answers at {dead}")
+    with serve(cfg) as (session, _):
+        assert started(cfg, session, reason, "vla-sct app")
+        assert session.view.page.outcome.content == f"**error:** {reason}"
+        assert session.memory.tasks() == []  # no warm-up against a dead server

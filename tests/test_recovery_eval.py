@@ -226,7 +226,7 @@ def test_memory_files_are_checked_before_the_first_episode(tmp_path):
     mem.extend("spatial/0", np.ones((5, 8)), np.zeros((5, 7)))
     path = mem.save(tmp_path / "other.npz")
     proc = _cli(*SMALL, "--out", str(tmp_path / "b"), "--memory", str(path))
-    _one_line(proc, 2, f"--memory {path}: task 'spatial/0' holds features of shape (5, 8)", "have size 256")
+    _one_line(proc, 2, f"{path}: task 'spatial/0' holds features of shape (5, 8)", "have size 256")
     assert not (tmp_path / "a" / "run.json").exists() and not (tmp_path / "b" / "run.json").exists()
 
 

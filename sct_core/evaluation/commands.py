@@ -246,7 +246,7 @@ def check_setup(cfg: EvalConfig, rows, per_suite, memory: ExperienceMemory) -> N
         except Exception as exc:  # noqa: BLE001 - whatever breaks the set-up, say it once, here
             raise SetupError(f"cannot set up the run (suite {suite}): {type(exc).__name__}: {exc}") from None
         for _, _, sct, _ in rows:
-            check_cameras(stack.env, sct)
+            check_cameras(stack.env.camera_names, sct)
             check_window(sct, tasks, run.max_steps)
             check_memory(memory, run.memory, features_for(stack.policy, sct).dim, image_shape)
     if cfg.workers > 1 or cfg.backend == "ray":

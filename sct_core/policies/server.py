@@ -49,9 +49,9 @@ from sct_core.policies.openvla_protocol import (
     observation_from_request,
 )
 from sct_core.policies.spec import PolicySpec
+from sct_core.preflight import exposure_warning
 
 log = logging.getLogger(__name__)
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
 def _served_policy() -> PolicySpec:
@@ -238,8 +238,9 @@ def main(argv: list[str], prog: str) -> int:
     import uvicorn
 
     cfg = tyro.cli(ServeConfig, args=argv, prog=prog)
-    if cfg.host not in LOOPBACK:
-        log.warning("binding %s: anyone on your network can drive this policy", cfg.host)
+    warning = exposure_warning(cfg.host, "this policy")
+    if warning:
+        log.warning(warning)
     served = build_served(cfg)
     app = build_app(served, int(cfg.max_body_mb * (1 << 20)))
     print(

@@ -216,3 +216,22 @@ def test_libero_fork_continues_step_for_step_and_differs_with_modules_off():
         assert same_steps(parent.records[:gate], off.records[:gate])
         assert first_difference(parent.records, off.records) == gate
         assert not any(r.perturbed for r in off.records)
+
+
+def test_a_local_torch_policy_forks_mid_chunk_step_for_step():
+    pytest.importorskip("torch")
+    from sct_core.policies.factory import tinyvla_checkpoint
+    from sct_core.stack import PolicySpec
+
+    if not tinyvla_checkpoint("spatial").exists():
+        pytest.skip("no shipped tiny VLA checkpoint (models/tinyvla-spatial)")
+    policy = PolicySpec(name="tinyvla")
+    spec = RunSpec(suite="spatial", image_size=64, record="none", max_steps=40, policy=policy)
+    with build_stack(spec) as stack:
+        parent = stack.episode(0, 0, 3)
+        snaps = run_with_snapshots(parent)
+        queued = {k: len(s.policy_state["queue"]) for k, s in snaps.items()}
+        for k in (5, 6, 7):  # inside one action chunk: 3, 2 and 1 actions still queued
+            child = finish(parent.fork(snaps[k]))
+            assert same_steps(parent.records, child.records), f"fork at step {k} (queue {queued[k]}) diverged"
+        assert {queued[k] for k in (5, 6, 7)} == {1, 2, 3}

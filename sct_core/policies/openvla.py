@@ -152,6 +152,15 @@ class OpenVLAPolicy:
             self._queue = [gripper_to_env(a) for a in chunk[: max(1, self.open_loop_steps)]]
         return self._queue.pop(0)
 
+    def get_state(self) -> dict:
+        """For forks: the rest of the queued action chunk and the feature cache (decoding is
+        greedy, so nothing else shapes the next actions)."""
+        return {"queue": [a.copy() for a in self._queue], "feature_cache": self._feature_cache}
+
+    def set_state(self, state: dict) -> None:
+        self._queue = [np.array(a, copy=True) for a in state["queue"]]
+        self._feature_cache = state["feature_cache"]
+
     def features(self, obs: Observation) -> np.ndarray:
         """Mean-pooled vision-backbone patch features (F,) of the preprocessed camera image."""
         if self._feature_cache is None or self._feature_cache[0] is not obs:

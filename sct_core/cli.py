@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("sct_core.evaluation.commands:eval_main", "batch evaluation and the paper's ablation"),
     "sweep": ("sct_core.evaluation.commands:sweep_main", "sensitivity sweep over one config field"),
     "tune": ("sct_core.evaluation.tune:main", "what-if of tau / min steps / quality threshold from traces"),
+    "report": ("sct_core.evaluation.report:main", "tables and PNGs of a committed result from its summary"),
     "replay": ("sct_core.recording.replay:main", "open or summarise a recorded .rrd episode"),
     "serve-policy": ("sct_core.policies.server:main", "serve a policy over the OpenVLA /act protocol"),
     "calibrate": ("sct_core.calibration:main", "fit trajectory-score coefficients on expert data"),

@@ -1,0 +1,217 @@
+"""`vla-sct report docs/results/NAME`: the Markdown tables and PNGs of a committed result, from
+its committed files alone.
+
+    NAME/summary.json         what `vla-sct eval` / `sweep` wrote (rows, paired, command)
+    NAME/episodes.jsonl.gz    the per-episode lines behind it (all rows, the random-stop pass too)
+    NAME/provenance.json      the commit the run ran at, start / end time, machine, checkpoint hash
+    NAME/traces.parquet       per-step traces (`vla-sct tune --traces ...`), optional
+
+`report_markdown(NAME)` is the block that docs/results.md holds between
+`<!-- report: docs/results/NAME -->` and `<!-- /report -->`; `vla-sct report NAME --doc
+docs/results.md` rewrites that block, and tests/test_report.py checks that every such block equals
+what its folder gives. With the episodes file present the summary's row statistics are checked
+against the episodes first (a summary that its episodes do not give is an error, not a table).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import json
+import math
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from sct_core.atomic import atomic_write_text
+from sct_core.evaluation.paired import PairedStats, paired_from_json, paired_table
+from sct_core.evaluation.tables import RowStats, aggregate, detail_table, table1
+
+SUMMARY, EPISODES, PROVENANCE = "summary.json", "episodes.jsonl.gz", "provenance.json"
+BLOCK = re.compile(r"<!-- report: (?P<name>\S+) -->\n(?P<body>.*?)<!-- /report -->", re.S)
+_SWEEP_ROW = re.compile(r"^(?P<param>[\w.]+)=(?P<value>[-+0-9.eE]+)$")
+_VOLATILE = ("mean_wall_s", "speedup_wall")  # recomputed from the episodes to float rounding only
+
+
+def read_summary(folder: Path) -> dict:
+    path = Path(folder) / SUMMARY
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing: `vla-sct report` reads a result folder's summary.json")
+    return json.loads(path.read_text())
+
+
+def read_episodes(folder: Path) -> list[dict] | None:
+    """The folder's episodes.jsonl.gz lines, or None when it has none."""
+    path = Path(folder) / EPISODES
+    if not path.exists():
+        return None
+    with gzip.open(path, "rt") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def rows_from_json(rows: list[dict]) -> list[RowStats]:
+    names = {f.name for f in dataclasses.fields(RowStats)}
+    return [RowStats(**{k: (math.nan if v is None else v) for k, v in r.items() if k in names}) for r in rows]
+
+
+def check_against_episodes(summary: dict, episodes: list[dict]) -> None:
+    """The summary's per-row counts are those its episodes give (raises ValueError naming the first
+    row that differs). Wall-time columns are compared to 1e-9 relative."""
+    rows = [r for r in summary["rows"]]
+    baseline = "none" if any(r["row"] == "none" for r in rows) else None
+    fresh = {(s.row, s.suite): s for s in aggregate(episodes, baseline=baseline)}
+    for r in rows_from_json(rows):
+        got = fresh.get((r.row, r.suite))
+        if got is None:
+            raise ValueError(f"summary row {r.row}/{r.suite} has no episodes in {EPISODES}")
+        for f in dataclasses.fields(RowStats):
+            a, b = getattr(r, f.name), getattr(got, f.name)
+            same = (isinstance(a, float) and math.isnan(a) and math.isnan(b)) or a == b
+            if not same and f.name in _VOLATILE:
+                same = math.isclose(a, b, rel_tol=1e-9)
+            if not same:
+                raise ValueError(f"summary row {r.row}/{r.suite}: {f.name} is {a!r}, the episodes give {b!r}")
+
+
+def _sweep(stats: list[RowStats]) -> tuple[str, list[float], list[RowStats]] | None:
+    """(param, values, pooled rows) when every row is a sweep value `param=value`."""
+    pooled = [s for s in stats if s.suite == "average"] or stats
+    matches = [_SWEEP_ROW.match(s.row) for s in pooled]
+    if not matches or not all(matches) or len({m["param"] for m in matches}) != 1:
+        return None
+    return matches[0]["param"], [float(m["value"]) for m in matches], pooled
+
+
+def paired_plot(stats: list[PairedStats], path: Path, title: str = "") -> Path:
+    """A PNG of each comparison's paired success difference (points) with its bootstrap interval,
+    pooled rows ("average") when there are several suites."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sct_core.atomic import atomic_file
+    from sct_core.evaluation.paired import row_label
+
+    suites = {s.suite for s in stats}
+    shown = [s for s in stats if s.suite == ("average" if len(suites) > 1 else next(iter(suites)))]
+    fig, ax = plt.subplots(figsize=(5.6, 0.45 * len(shown) + 1.2), dpi=120)
+    ys = list(range(len(shown)))[::-1]
+    for y, s in zip(ys, shown, strict=True):
+        ax.errorbar(
+            100 * s.diff,
+            y,
+            xerr=[[100 * (s.diff - s.ci_low)], [100 * (s.ci_high - s.diff)]],
+            fmt="o",
+            capsize=3,
+            color="C0" if s.baseline == "none" else "C1",
+        )
+        ax.annotate(
+            f"p={s.p_value:.2f}", (100 * s.ci_high, y), xytext=(4, -3), textcoords="offset points", fontsize=7
+        )
+    ax.axvline(0, color="grey", lw=0.8)
+    ax.set_yticks(ys, [f"{row_label(s.row)} vs {row_label(s.baseline)}" for s in shown], fontsize=8)
+    ax.set_xlabel("paired success difference, points (95% bootstrap)")
+    ax.set_title(title or f"paired differences (n = {shown[0].n_pairs if shown else 0} pairs)", fontsize=9)
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    try:
+        with atomic_file(Path(path), "wb") as f:
+            fig.savefig(f, format="png")
+    finally:
+        plt.close(fig)
+    return Path(path)
+
+
+def report_markdown(folder: Path, name: str | None = None) -> str:
+    """The Markdown block of a result folder: command, commit, the tables, links to the PNGs."""
+    folder = Path(folder)
+    summary = read_summary(folder)
+    episodes = read_episodes(folder)
+    if episodes is not None:
+        check_against_episodes(summary, episodes)
+    stats = rows_from_json(summary["rows"])
+    prov = _provenance(folder)
+    name = name or folder.as_posix()
+    lines = [f"`{summary['command']}`", ""]
+    if prov:
+        when = (
+            f", {prov['started']} to {prov['ended']} UTC ({prov['wall_min']:.0f} min)"
+            if "started" in prov
+            else ""
+        )
+        lines += [f"Ran at commit `{prov['commit']}`{when}; {prov.get('machine', '')}".rstrip("; "), ""]
+    sweep = _sweep(stats)
+    label = sweep[0] if sweep else "modules"
+    lines += [table1(stats, label), "", detail_table(stats, label)]
+    paired = paired_from_json(summary.get("paired") or [])
+    if paired:
+        lines += ["", paired_table(paired), "", f"![paired differences]({name}/paired.png)"]
+    if episodes is not None and any(e.get("counterfactual") for e in episodes):
+        from sct_core.evaluation.counterfactual import counterfactual_stats, counterfactual_table
+
+        lines += ["", counterfactual_table(counterfactual_stats(episodes))]
+    if sweep:
+        lines += ["", f"![sweep]({name}/sweep.png)"]
+    return "\n".join(lines) + "\n"
+
+
+def _provenance(folder: Path) -> dict:
+    path = folder / PROVENANCE
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def write_report(folder: Path, name: str | None = None) -> str:
+    """Write NAME/results.md and the PNGs (paired.png, sweep.png for a sweep); returns the block."""
+    folder = Path(folder)
+    text = report_markdown(folder, name)
+    summary = read_summary(folder)
+    paired = paired_from_json(summary.get("paired") or [])
+    if paired:
+        paired_plot(paired, folder / "paired.png")
+    sweep = _sweep(rows_from_json(summary["rows"]))
+    if sweep:
+        from sct_core.evaluation.plots import sweep_plot
+
+        sweep_plot(sweep[0], sweep[1], sweep[2], folder / "sweep.png")
+    atomic_write_text(folder / "results.md", text)
+    return text
+
+
+def doc_blocks(doc: str) -> list[tuple[str, str]]:
+    """(folder name, block body) of every `<!-- report: NAME -->` block in a Markdown text."""
+    return [(m["name"], m["body"]) for m in BLOCK.finditer(doc)]
+
+
+def replace_block(doc: str, name: str, body: str) -> str:
+    """`doc` with the block of `name` replaced by `body` (ValueError when it has none)."""
+    pattern = re.compile(rf"(<!-- report: {re.escape(name)} -->\n).*?(<!-- /report -->)", re.S)
+    if not pattern.search(doc):
+        raise ValueError(f"no `<!-- report: {name} -->` ... `<!-- /report -->` block to replace")
+    return pattern.sub(lambda m: m[1] + body + m[2], doc, count=1)
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """Regenerate a committed result's tables and PNGs from its summary.json and episodes."""
+
+    folder: tyro.conf.Positional[Path]
+    """Result folder (e.g. docs/results/tinyvla-spatial-first-success)."""
+    doc: Path | None = None
+    """Also rewrite this folder's `<!-- report: ... -->` block in that Markdown file."""
+
+
+def main(argv: list[str], prog: str = "vla-sct report") -> int:
+    cfg = tyro.cli(ReportConfig, args=argv, prog=prog)
+    try:
+        text = write_report(cfg.folder, cfg.folder.as_posix())
+        if cfg.doc is not None:
+            atomic_write_text(cfg.doc, replace_block(cfg.doc.read_text(), cfg.folder.as_posix(), text))
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    print(text)
+    return 0

@@ -305,7 +305,9 @@ def test_tune_command_writes_table_and_plots(trace_run, tmp_path, capsys):
     md = (tmp_path / "tau" / "tune.md").read_text()
     assert md.startswith("Command: `vla-sct tune --from")
     text = tune(TuneConfig(source=traces.sources[0], param="min_steps_before_stop", out=tmp_path / "m"))
-    assert "| min_steps_before_stop |" in text and "first recorded at step 20" in text
+    first = int(np.flatnonzero(np.isfinite(traces.columns["s_max"]))[0])
+    assert "| min_steps_before_stop |" in text
+    assert (f"first recorded at step {first}" in text) == (first > 0)  # values below it are not evaluable
     assert main(["--from", src, "--param", "quality_threshold", "--out", str(tmp_path / "q")]) == 2
     assert "no trajectory quality" in capsys.readouterr().err
 

@@ -232,3 +232,13 @@ def test_config_hash_ignores_extras_only():
     cfg = config_to_dict(SCTConfig())
     assert config_hash({**cfg, "row": "all"}) == config_hash(cfg)
     assert config_hash({**cfg, "tau": 0.9}) != config_hash(cfg)
+
+
+def test_eval_folder_reads_the_merged_file_not_leftover_parts(tmp_path):
+    from sct_core.evaluation.traces import TRACE_PARTS, TRACES_FILE
+
+    rng = np.random.default_rng(2)
+    write_traces(tmp_path / TRACES_FILE, [_synthetic("a", 6, rng)])
+    write_traces(tmp_path / TRACE_PARTS / "a.parquet", [_synthetic("a", 4, rng)])  # an interrupted re-run
+    assert list(load_traces(tmp_path).lengths) == [6]
+    assert list(load_traces(tmp_path / TRACE_PARTS).lengths) == [4]

@@ -278,6 +278,8 @@ def _check_schema(schema, source: Path) -> None:
 def _files(source: Path) -> list[Path]:
     if source.is_dir():
         files = sorted(source.rglob("*.parquet"))
+        if (source / TRACES_FILE).exists():  # an eval folder: its merged file, not stray parts
+            files = [f for f in files if TRACE_PARTS not in f.relative_to(source).parts]
         if not files:
             raise ValueError(f"no trace files (*.parquet) under {source}")
         return files

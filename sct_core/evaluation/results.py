@@ -136,6 +136,30 @@ class ResultsStore:
     def load_memory_file(self, name: str) -> ExperienceMemory:
         return ExperienceMemory.load(self.memdir / name)
 
+    # -- what re-simulating an episode needs (evaluation/replay_episode.py) ----------------------
+    def _rounds_path(self, row: str) -> Path:
+        return self.memdir / f"{_safe(row)}-rounds.json"
+
+    def save_round_start(self, row: str, round_index: int, memory: ExperienceMemory) -> None:
+        """Note the memory's size per task (steps, images) when round `round_index` of `row`
+        starts: the memory that round's episodes saw is that prefix of the row's later memory
+        (which only appends, unless full)."""
+        self.memdir.mkdir(parents=True, exist_ok=True)
+        path = self._rounds_path(row)
+        rounds = json.loads(path.read_text()) if path.exists() else {}
+        rounds[str(round_index)] = {k: [memory.num_steps(k), memory.num_images(k)] for k in memory.tasks()}
+        atomic_write_text(path, json.dumps(rounds, sort_keys=True))
+
+    def round_starts(self, row: str) -> dict[int, dict[str, tuple[int, int]]]:
+        """`save_round_start`'s notes: round -> task key -> (steps, images)."""
+        path = self._rounds_path(row)
+        if not path.exists():
+            return {}
+        return {
+            int(r): {k: tuple(v) for k, v in sizes.items()}
+            for r, sizes in json.loads(path.read_text()).items()
+        }
+
     def write_summary(self, summary: dict) -> None:
         atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
 

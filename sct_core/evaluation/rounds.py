@@ -304,6 +304,7 @@ class RowRun:
             if r < rounds_done:
                 continue
             deltas: dict[str, ExperienceMemory] = {}
+            self.store.save_round_start(self.row, r, memory)  # what `vla-sct app --from` re-simulates from
             todo = []
             for job in chunk:
                 prev = None if redo else done.get(job.episode_id)

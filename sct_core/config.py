@@ -50,7 +50,10 @@ class SCTConfig:
     tau: float = 0.98
     """Termination threshold: stop when the best success-image similarity S_max exceeds it."""
     min_steps_before_stop: int = 20
-    """No termination check before this many control steps."""
+    """No stop before this many control steps (S_max is scored from step 0)."""
+    stop_persistence: int = 1
+    """Stop only when S_max > tau held for this many consecutive steps (1: the paper's rule;
+    docs/tuning.md measures 5 on the embedded benchmark)."""
     termination_camera: str = "agentview"
     """Camera whose image is compared against the success memories."""
     termination_size: int | None = 64
@@ -100,6 +103,10 @@ class SCTConfig:
             raise ValueError(f"min_steps_before_stop must be an int, got {self.min_steps_before_stop!r}")
         if self.min_steps_before_stop < 0:
             raise ValueError(f"min_steps_before_stop must be >= 0, got {self.min_steps_before_stop}")
+        if isinstance(self.stop_persistence, bool) or not isinstance(self.stop_persistence, int):
+            raise ValueError(f"stop_persistence must be an int, got {self.stop_persistence!r}")
+        if self.stop_persistence < 1:
+            raise ValueError(f"stop_persistence must be >= 1, got {self.stop_persistence}")
         _check_choice("reevaluate", self.reevaluate, ("once", "sliding"))
         _check_choice("perturb_scope", self.perturb_scope, ("grasp", "all"))
         _check_choice("memory_scope", self.memory_scope, ("until-success", "grasp"))
@@ -261,6 +268,7 @@ TUNABLES: dict[str, Tunable] = _tunables(
     Tunable("window", "window (steps)", 4, 96, 1, "evaluation window in control steps"),
     Tunable("tau", "termination tau", 0.5, 1.0, 0.001, "stop when best success similarity > tau"),
     Tunable("min_steps_before_stop", "min steps before stop", 0, 200, 1, "no stop before this step"),
+    Tunable("stop_persistence", "stop persistence (steps)", 1, 20, 1, "S_max > tau for this many steps"),
     Tunable("perturbation.alpha", "alpha (pull to mean)", 0.0, 1.0, 0.01, "Eq. 7 gravity term weight"),
     Tunable("perturbation.beta", "beta (anisotropic)", 0.0, 2.0, 0.01, "Eq. 7 scale of N(0, beta Q_reg)"),
     Tunable("perturbation.temperature", "temperature T", 0.0, 2.0, 0.01, "Eq. 7 sampling temperature"),

@@ -72,7 +72,8 @@ def config_changes(old: SCTConfig, new: SCTConfig) -> list[str]:
 
 # Per-episode fields of `SCTController` that `get_state` copies as they are (immutable values).
 _EPISODE_STATE = (
-    "_task", "_key", "_t", "_scores", "_evaluated", "_gate", "_ever_opened", "_held", "_closing", "_stop_at"
+    "_task", "_key", "_t", "_scores", "_evaluated", "_gate_checked", "_gate", "_ever_opened", "_held",
+    "_closing", "_stop_at", "_above",
 )  # fmt: skip
 
 
@@ -146,6 +147,8 @@ class SCTController:
         self._t = 0
         self._scores: TrajectoryScores | None = None
         self._evaluated = False
+        self._gate_checked = False  # the gate has compared an evaluation with the threshold
+        self._above = 0  # consecutive steps with S_max > tau
         self._gate = False
         self._ever_opened = False
         self._held = 0  # consecutive close-commanded steps since the gate opened
@@ -210,8 +213,9 @@ class SCTController:
         self._closing = self._closing + 1 if closing else 0
         feature = np.asarray(self.features(obs), dtype=np.float32)
 
+        scored = self._evaluate()
         if cfg.module_ab:
-            self._evaluate_and_gate(closing, events)
+            self._maybe_open_gate(closing, scored, events)
         elif self._gate:
             self._gate = False
             events.append("gate closed (module A+B off)")
@@ -245,16 +249,27 @@ class SCTController:
         )
 
     # -- modules -------------------------------------------------------------------------------
-    def _evaluate_and_gate(self, closing: bool, events: list[str]) -> None:
+    def _evaluate(self) -> bool:
+        """Score the path (every row, so runs without A+B can tune the threshold); True when
+        this step made a new evaluation."""
         cfg = self._cfg
         if len(self._positions) < cfg.window:
-            return
+            return False
         if self._evaluated and cfg.reevaluate == "once":
-            return
+            return False
         pos = np.asarray(self._positions[-cfg.window :])
         quat = np.asarray(self._quats[-cfg.window :])
         self._scores = self._evaluator.evaluate(pos, quat, self._spec.control_dt)
         self._evaluated = True
+        return True
+
+    def _maybe_open_gate(self, closing: bool, scored: bool, events: list[str]) -> None:
+        """Module A's gate: compare each new evaluation (or, once A+B is switched on, the latest
+        one) with the threshold."""
+        cfg = self._cfg
+        if self._scores is None or not (scored or not self._gate_checked):
+            return
+        self._gate_checked = True
         low = self._scores.quality < cfg.quality_threshold
         # Under "sliding" a gate closed by a finished grasp reopens only before the next grasp.
         may_open = not self._ever_opened or (cfg.reevaluate == "sliding" and not closing)
@@ -340,7 +355,9 @@ class SCTController:
             top_images=tuple(images[m.index] for m in matches),
         )
         # S_max is reported from step 0 (so a trace can tune min_steps); only the stop waits for it
-        stop = diag.best_score > cfg.tau and self._t >= cfg.min_steps_before_stop
+        self._above = self._above + 1 if diag.best_score > cfg.tau else 0
+        stop = self._above >= cfg.stop_persistence and self._t >= cfg.min_steps_before_stop
         if stop:
-            events.append(f"stop issued (S_max {diag.best_score:.4f} > tau {cfg.tau:.4f})")
+            held = f" for {self._above} steps" if cfg.stop_persistence > 1 else ""
+            events.append(f"stop issued (S_max {diag.best_score:.4f} > tau {cfg.tau:.4f}{held})")
         return diag, stop

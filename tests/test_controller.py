@@ -210,9 +210,32 @@ def test_empty_memory_is_unsupported_not_a_crash(scene):
     np.testing.assert_array_equal(d.final_action, d.original_action)
 
 
-def test_module_ab_off_never_evaluates(scene):
-    steps, _ = rollout(make_controller(module_ab=False, module_c=False), scene, wobbly_action, 15)
-    assert all(d.scores is None and not d.gate_open and not d.perturbed for _, d in steps)
+def test_module_ab_off_scores_the_path_but_never_gates(scene):
+    # a threshold every path is below: with A+B on the gate opens at the window, with it off the
+    # same scores are reported (traces can tune the threshold) and nothing is gated or perturbed
+    off, _ = rollout(
+        make_controller(module_ab=False, module_c=False, quality_threshold=1.0), scene, wobbly_action, 15
+    )
+    on, _ = rollout(make_controller(module_c=False, quality_threshold=1.0), scene, wobbly_action, 15)
+    assert on[7][1].gate_open and not any(d.gate_open or d.perturbed for _, d in off)
+    assert [d.scores for _, d in off] == [d.scores for _, d in on]
+    assert off[6][1].scores is None and off[7][1].scores is not None
+
+
+def test_switching_ab_on_mid_episode_gates_on_the_existing_evaluation(scene):
+    ctrl = make_controller(module_ab=False, module_c=False, quality_threshold=1.0)
+    obs = scene.reset()
+    ctrl.reset(TASK, obs)
+    rng = np.random.default_rng(0)
+    decisions = []
+    for t in range(12):
+        if t == 10:
+            ctrl.update_config(dataclasses.replace(ctrl.config, module_ab=True))
+        d = ctrl.step(obs, wobbly_action(t), rng)
+        decisions.append(d)
+        obs = scene.step(d.final_action)
+    assert not any(d.gate_open for d in decisions[:10]) and decisions[10].gate_open
+    assert decisions[10].scores == decisions[7].scores  # "once": the first window's evaluation
 
 
 def test_termination_stops_on_a_remembered_success_view(scene):
@@ -222,18 +245,28 @@ def test_termination_stops_on_a_remembered_success_view(scene):
     mem.add_images(TASK.key, success_obs.images["agentview"])
     # tau = 1 never stops (S <= 1): it gives the score curve the stop rule is checked against
     curve, _ = rollout(make_controller(mem, module_ab=False, tau=1.0), scene, straight_action, 12)
-    assert [d.termination is None for _, d in curve[:3]] == [True] * 3  # min_steps_before_stop = 3
-    scores = [d.termination.best_score for _, d in curve[3:]]
+    assert all(d.termination is not None for _, d in curve)  # scored from step 0
+    scores = [d.termination.best_score for _, d in curve]
     assert not any(d.stop for _, d in curve)
-    assert scores[10 - 3] == pytest.approx(1.0)  # the remembered frame itself
-    tau = 0.5 * (min(scores) + 1.0)
+    assert scores[10] == pytest.approx(1.0)  # the remembered frame itself
+    tau = 0.5 * (min(scores[3:]) + 1.0)
     steps, _ = rollout(make_controller(mem, module_ab=False, tau=tau), scene, straight_action, 30)
-    first_above = 3 + next(i for i, s in enumerate(scores) if s > tau)
+    first_above = next(t for t in range(3, len(scores)) if scores[t] > tau)  # min_steps_before_stop = 3
     assert [t for t, (_, d) in enumerate(steps) if d.stop] == [first_above]
     last = steps[-1][1]
     assert last.termination.best_score > tau and last.termination.best_index == 0
     assert "stop issued" in " ".join(last.events)
     np.testing.assert_array_equal(last.termination.top_images[0], success_obs.images["agentview"])
+    # with a persistence of k the stop waits until S_max has stayed above tau for k steps
+    for k in (2, 3):
+        held, _ = rollout(
+            make_controller(mem, module_ab=False, tau=tau, stop_persistence=k), scene, straight_action, 30
+        )
+        expected = next(
+            t for t in range(3, len(scores)) if all(scores[j] > tau for j in range(t - k + 1, t + 1))
+        )
+        assert [t for t, (_, d) in enumerate(held) if d.stop] == [expected] and expected > first_above - 1
+        assert f"for {k} steps" in " ".join(held[-1][1].events)
 
 
 def test_no_success_memory_never_stops(scene):

@@ -12,20 +12,23 @@ from sct_core.evaluation.traces import TRACE_PARTS, TRACES_FILE, load_traces
 
 def test_eval_writes_one_trace_file_that_matches_the_episode_lines(tmp_path):
     out = tmp_path / "run"
-    args = ["--tasks", "0", "--episodes-per-task", "2", "--max-steps", "40", "--modules", "c"]
-    args += ["--protocol", "self-stop", "--warmup-episodes", "1", "--record", "none", "--out", str(out)]
+    # the trace run docs/tuning.md recommends: self-stop with tau = 1 (nothing stops)
+    args = ["--tasks", "0", "--episodes-per-task", "2", "--max-steps", "100", "--modules", "c"]
+    args += ["--protocol", "self-stop", "--sct.tau", "1.0", "--warmup-episodes", "2"]
+    args += ["--record", "none", "--out", str(out)]
     assert eval_main(args) == 0
     assert (out / TRACES_FILE).exists() and not (out / TRACE_PARTS).exists()
     traces = load_traces(out)
     lines = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
     evaluated = [e for e in lines if e["row"] == "c"]
     assert traces.num_episodes == len(evaluated) == 2  # the warm-up leaves no trace
-    # a self-stop episode without a stop runs its 40 steps: one trace row per step record
+    # a self-stop episode without a stop runs its 100 steps: one trace row per step record
     ids = traces.episode_values("episode_id")
     steps = {e["episode_id"]: e["steps"] for e in evaluated}
     assert sorted(ids) == sorted(steps)
-    assert dict(zip(ids, traces.lengths.tolist(), strict=True)) == {k: 40 for k in steps}
-    assert np.isfinite(traces.padded("s_max", np.nan)).any()  # module C scored the frames
+    assert dict(zip(ids, traces.lengths.tolist(), strict=True)) == {k: 100 for k in steps}
+    s_max = traces.padded("s_max", np.nan)
+    assert np.isfinite(s_max).all() and (s_max <= 1.0).all()  # module C scored every frame
 
     # the same command again resumes: nothing re-runs, the file keeps one trace per episode
     assert eval_main(args) == 0

@@ -100,6 +100,7 @@ class EpisodeResult:
     wall_time_s: float
     error: str = ""
     config: dict = field(default_factory=dict)
+    clipped_actions: int = 0  # executed actions the env clipped to its bounds (policy out of range)
     # eval --counterfactual's modules-off branch, {} without one (evaluation/counterfactual.py)
     counterfactual: dict = field(default_factory=dict)
 

@@ -84,6 +84,7 @@ class Episode:
         meta_extra: dict | None = None,
         episode_id: str | None = None,
         max_steps: int | None = None,
+        timeout_s: float | None = None,
     ) -> None:
         if protocol not in PROTOCOLS:
             raise ValueError(f"protocol must be one of {', '.join(PROTOCOLS)}; got {protocol!r}")
@@ -98,6 +99,7 @@ class Episode:
         self.init_state, self.seed, self.protocol = init_state, int(seed), protocol
         self.observers = tuple(observers)
         self.meta_extra = dict(meta_extra or {})
+        self.timeout_s = timeout_s  # wall-clock limit: the episode ends as "error" past it
         self.env_name = env.name
         self.max_steps = self.task.max_steps if max_steps is None else min(max_steps, self.task.max_steps)
         modules = modules_name(controller.config)
@@ -204,10 +206,15 @@ class Episode:
             raise RuntimeError("call Episode.start() before step()")
         if self.done:
             raise RuntimeError(f"episode {self.episode_id} is finished ({self._result.outcome})")
+        if self.timeout_s is not None and time.perf_counter() - self._t0 > self.timeout_s:
+            elapsed = time.perf_counter() - self._t0
+            self._finish("error", f"timeout: {elapsed:.1f} s > --episode-timeout-s {self.timeout_s:g}")
+            return None
         stage = "policy"
         try:
             t0 = time.perf_counter()
             action = self.policy.act(self.obs)
+            _check_policy_action(action, self.env.action_spec)
             t1 = time.perf_counter()
             stage = "controller"
             decision = self.controller.step(self.obs, action, self._rng)
@@ -329,6 +336,7 @@ class Episode:
             perturbed_steps=self._perturbed,
             wall_time_s=time.perf_counter() - self._t0,
             error=error,
+            clipped_actions=int(self.env.clipped_actions),
         )
         for obs_ in self.observers:
             try:
@@ -336,6 +344,27 @@ class Episode:
             except Exception as exc:  # noqa: BLE001 - a failing observer must not hide the outcome
                 if not self._result.error:
                     self._result = _with_error(self._result, _describe(exc, "observer"))
+
+
+def _check_policy_action(action, spec) -> None:
+    """A policy action that is non-finite or more than 10x the action bounds is a policy error
+    (a wrong un-normalisation key, a broken model), not something to clip quietly."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        return  # ill-shaped: the controller's check says what is wrong
+    if a.shape != np.shape(spec.high):
+        return
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"the policy returned a non-finite action {np.array2string(a, precision=3)}")
+    bound = np.maximum(np.abs(spec.low), np.abs(spec.high))
+    far = np.flatnonzero(np.abs(a) > 10 * bound)
+    if far.size:
+        i = int(far[0])
+        raise ValueError(
+            f"the policy's action is out of range: dimension {i} is {a[i]:.3g}, more than 10x its "
+            f"bound {bound[i]:g} (a wrong --unnorm-key or a broken model?)"
+        )
 
 
 def _default_id(env: Env, task_id: int, init_state: int, modules: str, protocol: str, seed: int) -> str:

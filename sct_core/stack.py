@@ -60,6 +60,8 @@ class RunSpec:
     or the step limit; success iff the goal holds at the last step."""
     max_steps: int | None = None
     """Cap on the task's step limit (default: the task's own limit)."""
+    episode_timeout_s: float | None = None
+    """Wall-clock limit per episode in seconds: past it the episode ends as error (default: none)."""
     memory: Path | None = None
     """Experience memory file (.npz) to start from."""
     warmup_episodes: int = 0
@@ -88,6 +90,8 @@ class RunSpec:
             )
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"--max-steps must be >= 1, got {self.max_steps}")
+        if self.episode_timeout_s is not None and not self.episode_timeout_s > 0:
+            raise ValueError(f"--episode-timeout-s must be > 0, got {self.episode_timeout_s}")
         if self.warmup_episodes < 0:
             raise ValueError(f"--warmup-episodes must be >= 0, got {self.warmup_episodes}")
         if self.record not in RECORD_MODES:
@@ -202,6 +206,7 @@ class Stack:
         """An `Episode` of this stack (its controller unless another is given; the spec's protocol
         and step cap unless overridden)."""
         kwargs.setdefault("max_steps", self.spec.max_steps)
+        kwargs.setdefault("timeout_s", self.spec.episode_timeout_s)
         return Episode(
             self.env,
             self.policy,

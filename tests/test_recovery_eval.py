@@ -328,3 +328,91 @@ def test_a_second_eval_on_the_same_out_is_refused(tmp_path):
     _one_line(proc, 1, f"{tmp_path} is in use by another run: pid {os.getpid()} (vla-sct eval")
     assert (tmp_path / "episodes.jsonl").read_text().count("\n") == 1
     assert not (tmp_path / "run.json").exists()
+
+
+# --- item 6: out-of-range actions are counted or, when absurd, a policy error; a per-episode limit ----
+def _action_server(action, delay: float = 0.0) -> RunningServer:
+    """A policy server on 127.0.0.1 whose POST /act always answers `action` after `delay` s."""
+    import json_numpy
+    from fastapi import FastAPI, Response
+
+    app = FastAPI()
+    body = json_numpy.dumps(np.asarray(action, dtype=np.float64))
+
+    @app.post("/act")
+    def act():
+        time.sleep(delay)
+        return Response(body, media_type="application/json")
+
+    return RunningServer(app)
+
+
+def _stateless(server: RunningServer) -> list[str]:
+    return [*SMALL, "--policy", "remote", "--url", server.url, "--fail-fast", "0"]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize(
+    ("first", "message"),
+    [
+        (1e300, "dimension 0 is 1e+300, more than 10x its bound 1"),
+        (11.0, "dimension 0 is 11, more than 10x its bound 1"),
+        (np.nan, "action must be finite, got [nan,"),  # the remote client says so first
+    ],
+    ids=["1e300", "11", "nan"],
+)
+def test_absurd_actions_are_a_policy_error_with_the_reason(tmp_path, first, message):
+    server = _action_server([first, 0, 0, 0, 0, 0, -1])
+    try:
+        argv = [*_stateless(server), "--episodes-per-task", "2", "--out", str(tmp_path)]
+        assert eval_main([*argv, "--policy-args", "send_state=false", "openvla_gripper=false"]) == 0
+    finally:
+        server.stop()
+    latest = _latest(tmp_path).values()
+    assert len(latest) == 2
+    for e in latest:
+        assert e["outcome"] == "error" and e["error"].startswith("policy: ") and message in e["error"]
+        assert e["steps"] == 0
+
+
+@pytest.mark.timeout(300)
+def test_clipped_actions_are_counted_per_episode_and_in_the_summary(tmp_path):
+    server = _action_server([5.0, 0, 0, 0, 0, 0, -1])  # 5x the bound: clipped, not an error
+    try:
+        argv = [*_stateless(server), "--episodes-per-task", "2", "--max-steps", "24", "--out", str(tmp_path)]
+        assert eval_main([*argv, "--policy-args", "send_state=false", "openvla_gripper=false"]) == 0
+    finally:
+        server.stop()
+    latest = list(_latest(tmp_path).values())
+    assert [(e["outcome"], e["steps"], e["clipped_actions"]) for e in latest] == [("failure", 24, 24)] * 2
+    row = next(
+        r for r in json.loads((tmp_path / "summary.json").read_text())["rows"] if r["suite"] == "spatial"
+    )
+    assert row["clipped_actions"] == 48
+
+
+@pytest.mark.timeout(300)
+def test_an_episode_past_its_wall_clock_limit_ends_as_error(tmp_path):
+    server = _action_server([0.1, 0, 0, 0, 0, 0, -1], delay=0.25)
+    try:
+        argv = [
+            *_stateless(server),
+            "--episodes-per-task",
+            "1",
+            "--episode-timeout-s",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+        started = time.monotonic()
+        assert eval_main([*argv, "--policy-args", "send_state=false"]) == 0
+        elapsed = time.monotonic() - started
+    finally:
+        server.stop()
+    (e,) = _latest(tmp_path).values()
+    assert (
+        e["outcome"] == "error"
+        and e["error"].startswith("timeout: ")
+        and "> --episode-timeout-s 1" in e["error"]
+    )
+    assert 2 <= e["steps"] < 40 and elapsed < 60  # 40 steps would take >= 10 s

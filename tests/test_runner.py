@@ -227,7 +227,7 @@ class Failing:
     ("how", "message"),
     [
         ("raise", "policy: RuntimeError: model server exploded"),
-        ("nan", "controller: ValueError: action must be finite"),
+        ("nan", "policy: ValueError: the policy returned a non-finite action"),
         ("shape", "controller: ValueError: action must have shape (7,)"),
     ],
 )

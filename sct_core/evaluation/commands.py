@@ -214,6 +214,7 @@ _NOT_DEFINING = (
     "record_codec",
     "save_memory",
     "keep_errors",
+    "episode_timeout_s",
     "fail_fast",
     "sct",
     "run",

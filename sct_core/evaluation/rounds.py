@@ -64,7 +64,12 @@ def stack_key(spec: RunSpec) -> RunSpec:
     """The part of a spec that env and policy depend on (SCT settings, protocol and recording
     change per job, not the stack)."""
     return spec.replace(
-        sct=SCTConfig(), modules="none", protocol="first-success", record="none", max_steps=None
+        sct=SCTConfig(),
+        modules="none",
+        protocol="first-success",
+        record="none",
+        max_steps=None,
+        episode_timeout_s=None,
     )
 
 
@@ -111,6 +116,7 @@ def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, E
             protocol=job.spec.protocol,
             episode_id=job.episode_id,
             max_steps=job.spec.max_steps,
+            timeout_s=job.spec.episode_timeout_s,
             meta_extra={"row": job.row},
         )
     except Exception as exc:  # noqa: BLE001 - a broken set-up is one failed episode, not a dead run

@@ -45,6 +45,7 @@ class RowStats:
     mean_wall_s: float
     gate_rate: float
     perturbed_steps: int
+    clipped_actions: int  # executed actions the env clipped to its bounds
     self_stops: int
     early_stops: int
     speedup_steps: float  # baseline mean steps / this row's (nan without a baseline row)
@@ -78,6 +79,7 @@ def row_stats(row: str, suite: str, episodes: list[dict]) -> RowStats:
         mean_wall_s=_mean(e["wall_time_s"] for e in episodes),
         gate_rate=_mean(float(e["gate_activated"]) for e in episodes),
         perturbed_steps=sum(e["perturbed_steps"] for e in episodes),
+        clipped_actions=sum(e.get("clipped_actions", 0) for e in episodes),
         self_stops=sum(bool(e["self_stopped"]) for e in episodes),
         early_stops=sum(bool(e["early_stop"]) for e in episodes),
         speedup_steps=float("nan"),

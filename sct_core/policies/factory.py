@@ -24,7 +24,12 @@ from sct_core.envs.base import ActionSpec
 from sct_core.policies.base import Policy
 
 POLICY_NAMES = ("scripted", "openvla", "tinyvla", "remote")
-SCRIPTED_PRESETS = ("default", "expert")
+SCRIPTED_PRESETS = (
+    "default",
+    "expert",
+    "decoupled",
+    "open-loop",
+)  # open-loop: ScriptedPolicyConfig.open_loop
 
 
 def _coerce(key: str, value, annotation: str):
@@ -111,7 +116,7 @@ def make_policy(name: str, action_spec: ActionSpec, env: str = "embedded", **kwa
             preset = kw.get("preset") or "default"
             if preset not in SCRIPTED_PRESETS:
                 raise ValueError(f"preset must be one of {', '.join(SCRIPTED_PRESETS)}, got {preset!r}")
-            config = getattr(ScriptedPolicyConfig, preset)()
+            config = getattr(ScriptedPolicyConfig, preset.replace("-", "_"))()
         return ScriptedPolicy(action_spec, config)
     if name == "openvla":
         from sct_core.policies.openvla import OpenVLAPolicy, OpenVLAPolicyConfig

@@ -20,11 +20,18 @@ large grasp offset (the paper's "subtle spatial deviation") *and* moves jerkily 
 noise in the first `early_steps`, oscillation near targets), while an episode with c near 0 moves
 cleanly and grasps centrally. So early trajectory quality predicts failure by construction; a real
 VLA may or may not behave like this.
+
+Two presets are test subjects for the SCT mechanisms, not models of a VLA: `decoupled` draws the
+grasp offset's scale from a second, independent confusion (so module A's predictive value is
+measured, not built in), and `open-loop` approaches and descends to its grasp point by dead
+reckoning on its own commands (so a displacement of the hand, e.g. a corrective pull of module B,
+is kept instead of servoed away before the grasp).
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +41,7 @@ from sct_core.policies.scripted_plans import CLOSE, OPEN, Move, held, plan
 from sct_core.rotations import quat_conjugate, quat_log, quat_multiply, quat_normalize
 
 POST_SUCCESS = ("hold", "regrasp", "drift")
+_OPEN_LOOP_MOVES = ("approach", "descend")  # the moves `open_loop_grasp` runs without feedback
 _FIXED = ("spec", "config")  # set at construction; not part of an episode's state
 
 
@@ -52,6 +60,8 @@ class ScriptedPolicyConfig:
     gain: float = 1.2  # proportional gain from position error to action
     max_retries: int = 2  # re-attempts of a subgoal after a missed grasp or a drop
     drawer_travel: float = 0.13  # how far it pulls a drawer out (m)
+    offset_independent: bool = False  # grasp offset scaled by its own confusion, not the jerk's
+    open_loop_grasp: bool = False  # approach/descend by dead reckoning: hand displacements are kept
 
     def __post_init__(self) -> None:
         nonneg = ("grasp_offset", "action_noise", "early_jerk", "hesitation", "drift_speed")
@@ -67,6 +77,9 @@ class ScriptedPolicyConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"ScriptedPolicyConfig.{name} must be an int >= 0, got {v!r}")
+        for name in ("offset_independent", "open_loop_grasp"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ScriptedPolicyConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.post_success not in POST_SUCCESS:
             raise ValueError(
                 f"ScriptedPolicyConfig.post_success must be one of {POST_SUCCESS}, got {self.post_success!r}"
@@ -90,6 +103,16 @@ class ScriptedPolicyConfig:
             confusion_b=1.6,
         )
 
+    @classmethod
+    def decoupled(cls) -> ScriptedPolicyConfig:
+        """`default`, with a grasp offset independent of the early jerk (a test subject, not a VLA)."""
+        return dataclasses.replace(cls.default(), offset_independent=True)
+
+    @classmethod
+    def open_loop(cls) -> ScriptedPolicyConfig:
+        """`default`, committing open-loop to its grasp point (a test subject, not a VLA)."""
+        return dataclasses.replace(cls.default(), open_loop_grasp=True)
+
 
 class ScriptedPolicy:
     """Implements `sct_core.policies.base.Policy` (see the module docstring)."""
@@ -112,7 +135,15 @@ class ScriptedPolicy:
         self._rng = np.random.default_rng([int(seed), int(task.task_id)])
         self.confusion = float(self._rng.beta(cfg.confusion_a, cfg.confusion_b))
         angle = self._rng.uniform(0.0, 2.0 * np.pi)
-        self.offset = cfg.grasp_offset * self.confusion * np.array([np.cos(angle), np.sin(angle)])
+        scale = self.confusion
+        if cfg.offset_independent:  # its own stream: the main one (jerk, noise) stays the default's
+            scale = float(
+                np.random.default_rng([int(seed), int(task.task_id), 1]).beta(
+                    cfg.confusion_a, cfg.confusion_b
+                )
+            )
+        self.offset_confusion = scale
+        self.offset = cfg.grasp_offset * scale * np.array([np.cos(angle), np.sin(angle)])
         self._wobble_dir = self._unit3()
         self._wobble_phase = self._rng.uniform(0.0, 2.0 * np.pi)
         self._goal_idx = 0
@@ -123,6 +154,7 @@ class ScriptedPolicy:
         self._steps = 0
         self._home_quat: np.ndarray | None = None
         self._drift = np.zeros(3)
+        self._nominal: np.ndarray | None = None  # open_loop_grasp: where it believes the hand is
         self.finished = False  # the plan believes the task is done
 
     def act(self, obs: Observation) -> np.ndarray:
@@ -180,7 +212,17 @@ class ScriptedPolicy:
             return False
         if move.done is not None and move.done(obs):
             return True
-        return bool(np.linalg.norm(move.target(obs) - obs.eef_pos) < move.tol)
+        return bool(np.linalg.norm(move.target(obs) - self._hand(obs, move)) < move.tol)
+
+    def _hand(self, obs: Observation, move: Move) -> np.ndarray:
+        """Where the hand is taken to be: observed, or under `open_loop_grasp` during the approach
+        and descent to a grasp point, dead-reckoned from the commands since the approach began."""
+        if not (self.config.open_loop_grasp and move.name in _OPEN_LOOP_MOVES):
+            self._nominal = None
+            return obs.eef_pos
+        if self._nominal is None:
+            self._nominal = np.asarray(obs.eef_pos, dtype=np.float64).copy()
+        return self._nominal
 
     def _retry(self, obs: Observation) -> None:
         self._moves = []
@@ -194,7 +236,8 @@ class ScriptedPolicy:
     def _servo(self, obs: Observation, move: Move) -> np.ndarray:
         cfg, c = self.config, self.confusion
         self._move_steps += 1
-        err = move.target(obs) - obs.eef_pos
+        here = self._hand(obs, move)
+        err = move.target(obs) - here
         lin = np.clip(cfg.gain * err / self.spec.pos_scale, -move.speed, move.speed)
         if cfg.hesitation > 0 and np.linalg.norm(err) < cfg.hesitation_radius:
             wobble = np.sin(0.9 * self._steps + self._wobble_phase)  # ~7-step period oscillation
@@ -202,6 +245,8 @@ class ScriptedPolicy:
         std = cfg.action_noise * c + (cfg.early_jerk * c if self._steps < cfg.early_steps else 0.0)
         if std > 0:
             lin = lin + self._rng.normal(0.0, std, 3)
+        if self._nominal is not None:  # dead reckoning on what it commands (as clipped by the env)
+            self._nominal = here + self.spec.pos_scale * np.clip(lin, self.spec.low[:3], self.spec.high[:3])
         return np.concatenate([lin, self._hold_orientation(obs), [move.grip]])
 
     def _hold_orientation(self, obs: Observation) -> np.ndarray:

@@ -29,8 +29,10 @@ class PolicySpec:
     """Action un-normalisation key (e.g. libero_spatial) for openvla / tinyvla / remote."""
     center_crop: bool = False
     """OpenVLA's 0.9-area centre crop (LIBERO fine-tunes were trained with crop augmentation)."""
-    preset: Literal["default", "expert"] = "default"
-    """--policy scripted: the stand-in's preset (default: seeded grasp errors; expert: none)."""
+    preset: Literal["default", "expert", "decoupled", "open-loop"] = "default"
+    """--policy scripted: the stand-in's preset (default: seeded grasp errors; expert: none; test
+    subjects, not VLAs: decoupled, grasp offset independent of the early jerk; open-loop, no
+    feedback on the way to the grasp point, so a displacement of the hand is kept)."""
     device: str = "auto"
     """openvla / tinyvla: auto (cuda if available, else cpu) | cpu | cuda | cuda:N."""
     dtype: str = "auto"

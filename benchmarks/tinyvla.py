@@ -44,6 +44,9 @@ class Args:
     """run the success episodes (off: latency only)"""
     out: Path | None = None
     """also write the numbers as JSON here"""
+    diagnose: str | None = None
+    """instead: print what happened in the episodes of these tasks A-B (gripper closings, how far
+    each object moved), for the failure modes in docs/tinyvla.md"""
 
 
 def _wilson(k: int, n: int) -> tuple[float, float]:
@@ -127,8 +130,42 @@ def latency(args: Args) -> dict:
     }
 
 
+def diagnose(args: Args) -> None:
+    from sct_core.envs.factory import make_env
+    from sct_core.policies.factory import make_policy
+    from sct_core.runner import episode_seed
+
+    env = make_env("embedded", args.suite, cameras=("agentview", "wrist"))
+    policy = make_policy("tinyvla", env.action_spec, checkpoint_dir=args.checkpoint, suite=args.suite)
+    for task_id in parse_range(args.diagnose, "diagnose"):
+        task = env.tasks()[task_id]
+        print(f"task {task_id}: {task.instruction}")
+        for state in parse_range(args.init_states, "init_states"):
+            obs = env.reset(task_id, state)
+            policy.reset(task, episode_seed(args.suite, task_id, state))
+            start = {k: v.copy() for k, v in obs.privileged.items() if k.endswith("_pos")}
+            closings, previous, success, steps = 0, -1.0, False, 0
+            for steps in range(1, task.max_steps + 1):  # noqa: B007 (read after the loop)
+                action = policy.act(obs)
+                obs = env.step(action)
+                closings += int(action[6] > 0 >= previous)
+                previous = action[6]
+                if env.goal_holds():
+                    success = True
+                    break
+            moved = {k[:-4]: round(float(np.linalg.norm(obs.privileged[k] - v)), 3) for k, v in start.items()}
+            print(
+                f"  state {state}: success={success} steps={steps} gripper closings={closings} "
+                f"moved (m)={moved}"
+            )
+    env.close()
+
+
 def main() -> None:
     args = tyro.cli(Args)
+    if args.diagnose is not None:
+        diagnose(args)
+        return
     numbers = {"suite": args.suite, "checkpoint": str(args.checkpoint or f"models/tinyvla-{args.suite}")}
     numbers["latency"] = latency(args)
     print(json.dumps(numbers["latency"]))

@@ -54,6 +54,7 @@ class EpisodeSnapshot:
     episode_state: dict  # the episode's counters and RNG (`Episode._SNAPSHOT_FIELDS`)
     obs: Observation  # what the policy acts on next (its images are the last record's)
     records: tuple[StepRecord, ...]  # the steps before `step` (shared with the episode)
+    memory_sizes: tuple[int, int] | None = None  # the task's (steps, images) in the memory; None: any
 
     def state_bytes(self) -> int:
         """Pickled size of what the snapshot owns: without the observation's images (the last
@@ -100,7 +101,32 @@ def take_snapshot(episode: Episode) -> EpisodeSnapshot:
         episode_state=state,
         obs=episode.obs,
         records=tuple(episode.records),
+        memory_sizes=_sizes(episode.controller.memory, episode.task.key),
     )
+
+
+def _sizes(memory: ExperienceMemory, key: str) -> tuple[int, int]:
+    return memory.num_steps(key), memory.num_images(key)
+
+
+def memory_prefix(memory: ExperienceMemory, key: str, steps: int, images: int) -> ExperienceMemory:
+    """`memory` as it was when task `key` held `steps` steps and `images` images: the memory itself
+    if unchanged, else its first entries (a memory only appends); ValueError when that cannot be
+    rebuilt (it holds fewer, or it was full and may have evicted what was there)."""
+    have = _sizes(memory, key)
+    if have == (steps, images):
+        return memory
+    full = (memory.capacity_steps_per_task, memory.capacity_images_per_task)
+    if steps > have[0] or images > have[1]:
+        raise ValueError(
+            f"the memory holds less of {key} {have} than then {(steps, images)}: it was replaced"
+        )
+    if (have[0] >= full[0] and steps < have[0]) or (have[1] >= full[1] and images < have[1]):
+        raise ValueError(f"the memory of {key} reached its capacity {full}: what was there may be evicted")
+    out = ExperienceMemory(*full)
+    out.extend(key, memory.features(key)[:steps], memory.actions(key)[:steps])
+    out.add_images(key, memory.success_images(key)[:images])
+    return out
 
 
 def _get_state(part: object, what: str) -> object:
@@ -125,7 +151,10 @@ def restore_episode(episode: Episode, snapshot: EpisodeSnapshot) -> None:
     episode._started = True
     episode.env.set_state(snapshot.env_state)
     episode.policy.set_state(snapshot.policy_state)
-    episode.controller.set_state(snapshot.controller_state)
+    controller = dict(snapshot.controller_state)
+    if snapshot.memory_sizes is not None:  # the memory may have grown since (the app adds successes)
+        controller["memory"] = memory_prefix(controller["memory"], episode.task.key, *snapshot.memory_sizes)
+    episode.controller.set_state(controller)
 
 
 def fork_episode(
@@ -140,7 +169,8 @@ def fork_episode(
 ) -> Episode:
     """A new, started episode continuing `snapshot` (taken from `parent`) on parent's env and
     policy, with a controller of its own: `config` (default: the settings at the snapshot) and
-    `memory` (default: the memory the controller read at the snapshot). Its observers get an
+    `memory` (default: the memory the controller read at the snapshot, as it was then even if it
+    has grown since: `memory_prefix`). Its observers get an
     `EpisodeMeta` naming the parent and the fork step; its records start at `snapshot.step`."""
     from sct_core.runner import Episode
 
@@ -151,8 +181,9 @@ def fork_episode(
         if not isinstance(config, SCTConfig):
             raise ValueError(f"config must be an SCTConfig, got {type(config).__name__}")
         state.update(config=config, pending=None)
+    pinned = snapshot.memory_sizes
     if memory is not None:
-        state["memory"] = memory
+        state["memory"], pinned = memory, None
     cfg = state["pending"] or state["config"]
     controller = SCTController(state["config"], state["memory"], parent.controller.features, state["spec"])
     parent._forks += 1
@@ -171,5 +202,5 @@ def fork_episode(
         max_steps=parent.max_steps,
     )
     child.parent_episode_id, child.fork_step = parent.episode_id, snapshot.step
-    child.start(dataclasses.replace(snapshot, controller_state=state))
+    child.start(dataclasses.replace(snapshot, controller_state=state, memory_sizes=pinned))
     return child

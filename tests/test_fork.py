@@ -235,3 +235,24 @@ def test_a_local_torch_policy_forks_mid_chunk_step_for_step():
             child = finish(parent.fork(snaps[k]))
             assert same_steps(parent.records, child.records), f"fork at step {k} (queue {queued[k]}) diverged"
         assert {queued[k] for k in (5, 6, 7)} == {1, 2, 3}
+
+
+def test_a_fork_sees_the_memory_as_it_was_even_after_it_grew(embedded):
+    stack, parent, snaps = embedded
+    gate = next(r.step for r in parent.records if r.gate_open)
+    key, memory = parent.task.key, stack.memory
+    assert snaps[gate].controller_state["memory"] is memory
+    kept = ExperienceMemory()
+    kept.merge(memory)
+    before = memory.num_steps(key)
+    # what a later success adds to the same memory object: steps near the remembered ones
+    memory.extend(key, memory.features(key)[-80:], memory.actions(key)[-80:] * -1.0)
+    try:
+        again = finish(parent.fork(snaps[gate]))
+        assert again.controller.memory.num_steps(key) == before < memory.num_steps(key)
+        assert same_steps(parent.records, again.records)
+        now = finish(parent.fork(snaps[gate], memory=memory))  # asked for: today's memory
+        assert first_difference(parent.records, now.records) is not None
+    finally:
+        memory.clear()
+        memory.merge(kept)

@@ -24,6 +24,7 @@ from pathlib import Path
 from sct_core.config import config_from_dict
 from sct_core.evaluation.results import ResultsStore
 from sct_core.evaluation.rounds import latest_per_episode
+from sct_core.fork import memory_prefix
 from sct_core.memory import ExperienceMemory
 from sct_core.runner import Episode
 from sct_core.stack import PolicySpec, RunSpec, Stack, build_stack
@@ -85,21 +86,10 @@ def round_memory(out: str | Path, line: dict) -> ExperienceMemory:
         raise ValueError(f"{out} has no memory checkpoint of row {row!r}")
     key = f"{line['suite']}/{line['task_id']}"
     steps, images = starts[rnd].get(key, (0, 0))
-    full = (final.capacity_steps_per_task, final.capacity_images_per_task)
-    have = (final.num_steps(key), final.num_images(key))
-    if (have[0] >= full[0] and steps < have[0]) or (have[1] >= full[1] and images < have[1]):
-        raise ValueError(
-            f"the memory of {key} in row {row!r} reached its capacity {full} after round {rnd}: "
-            "entries that round saw may have been evicted, so it cannot be rebuilt"
-        )
-    if steps > have[0] or images > have[1]:
-        raise ValueError(
-            f"row {row!r}'s last memory holds less of {key} than round {rnd} saw: not this run's"
-        )
-    memory = ExperienceMemory(*full)
-    memory.extend(key, final.features(key)[:steps], final.actions(key)[:steps])
-    memory.add_images(key, final.success_images(key)[:images])
-    return memory
+    try:
+        return memory_prefix(final, key, steps, images)
+    except ValueError as exc:
+        raise ValueError(f"round {rnd} of row {row!r} cannot be rebuilt: {exc}") from None
 
 
 @dataclass

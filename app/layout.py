@@ -14,6 +14,21 @@ from app.panels import Controls, EpisodePanel, KnobsPanel, MemoryPanel, Recordin
 from app.plots import PlotsView
 from sct_core.config import SCTConfig
 
+# Keys pressed on a panel control stay in the panel: viser's camera listens for arrow keys (orbit)
+# and WASDQE on `document` and skips only <input>/<textarea>/<select>, so a focused Mantine slider
+# (a <div role="slider">) also turned the 3-D view. A bubbling listener on <body> runs after React
+# (which handles events at its root, inside <body>) and before `document`; it stops keys whose
+# target is inside the control panel. viser has no API for page scripts; an <img> whose load fails
+# runs its onerror handler when the HTML is inserted, once per page (guarded).
+_GUARD_JS = (
+    "if(!window.__vlaSctKeys){window.__vlaSctKeys=1;"
+    "var f=function(e){var t=e.target;"
+    "if(t&&t.closest&&t.closest('[role=slider],[role=tab],[role=combobox],button,input,select,textarea'))"
+    "e.stopPropagation();};"
+    "document.body.addEventListener('keydown',f);document.body.addEventListener('keyup',f);}"
+)
+KEY_GUARD_HTML = f'<img src="data:," alt="" style="display:none" onerror="{_GUARD_JS}">'
+
 
 @dataclass
 class Page:
@@ -36,6 +51,7 @@ def build_page(
 ) -> Page:
     gui = server.gui
     gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
+    gui.add_html(KEY_GUARD_HTML)
     title = gui.add_markdown("**vla-sct**: starting…")
     state = gui.add_html(" ")
     gauges = GaugesView(server)

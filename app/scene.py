@@ -68,16 +68,26 @@ def segments(points: np.ndarray) -> np.ndarray:
     return np.stack([p[:-1], p[1:]], axis=1)
 
 
+def linear_rgb(rgb) -> np.ndarray:
+    """sRGB 0-255 -> the linear 0-255 values three.js expects in vertex colours (it takes vertex
+    colours as linear and encodes the output to sRGB, so unconverted ones drew pale: (31,119,180)
+    came out as about (130,193,212); uniform colours are converted by three.js itself)."""
+    c = np.asarray(rgb, dtype=np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.round(255.0 * lin).astype(np.uint8)
+
+
 def segment_colors(perturbed: np.ndarray, n_points: int) -> np.ndarray:
     """Per-segment colours (N-1, 2, 3): a segment is perturbed when the step ending it was.
 
     Always per-vertex, even for one segment: viser's client switches a line's material between a
     uniform colour (a (3,) array) and vertex colours without recompiling its shader, so a path
-    created with one colour and later given per-segment colours drew white until a reload."""
+    created with one colour and later given per-segment colours drew white until a reload. The
+    values are linear (`linear_rgb`), as three.js reads vertex colours."""
     flags = np.asarray(perturbed, dtype=bool).reshape(-1)[1:n_points]
-    colors = np.where(flags[:, None], np.array(PERTURBED), np.array(EXECUTED)).astype(np.uint8)
+    colors = np.where(flags[:, None], linear_rgb(PERTURBED), linear_rgb(EXECUTED)).astype(np.uint8)
     if len(colors) == 0:
-        colors = np.array([EXECUTED], dtype=np.uint8)
+        colors = linear_rgb(EXECUTED)[None]
     return np.repeat(colors[:, None, :], 2, axis=1)
 
 

@@ -20,7 +20,7 @@ from app.gauges import BAD, GOOD, NEUTRAL, Thresholds, badges, gauge_rows, rende
 from app.history import History
 from app.images import ImagesView, fit, not_checked, thumbnails
 from app.plots import plot_data, with_cursor
-from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, segment_colors, segments
+from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, linear_rgb, segment_colors, segments
 from app.view import AppView, Throttle, episode_state, last_step
 from sct_core.envs.base import SceneInfo
 from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
@@ -103,7 +103,9 @@ def test_segment_colors_mark_the_steps_that_were_perturbed():
     c = segment_colors(flags, 5)
     assert c.shape == (4, 2, 3)
     # segment i ends at point i+1: perturbed iff flags[i+1]
-    assert [tuple(x) for x in c[:, 0]] == [EXECUTED, PERTURBED, PERTURBED, EXECUTED]
+    blue, orange = tuple(linear_rgb(EXECUTED)), tuple(linear_rgb(PERTURBED))  # as three.js reads them
+    assert [tuple(x) for x in c[:, 0]] == [blue, orange, orange, blue]
+    assert blue == (3, 47, 116) and tuple(linear_rgb((0, 255, 188))) == (0, 255, 128)
 
 
 def test_gauges_colour_only_what_is_compared():
@@ -259,7 +261,7 @@ def test_scene_builds_once_per_model_and_draws_overlays(server, model_data):
     path = np.array([[0, 0, 0.3], [0.1, 0, 0.3], [0.2, 0.1, 0.3]])
     view.update_paths(path, path * 0.5, np.array([False, True, False]))
     np.testing.assert_allclose(view.executed.points, segments(path))
-    assert tuple(view.executed.colors[0, 0]) == PERTURBED
+    assert tuple(view.executed.colors[0, 0]) == tuple(linear_rgb(PERTURBED))
     view.mark_gate(path[1], step=1)
     assert view.gate_marker.visible and view.gate_label.text == "gate opened (step 1)"
     view.show_actions(path[-1], np.r_[1.0, 0, 0, 0, 0, 0, -1], np.r_[0, 1.0, 0, 0, 0, 0, -1])

@@ -1,6 +1,9 @@
 """End to end in real headless Chromium (Playwright, /usr/bin/chromium) against the real app:
-the page loads, the canvas draws, Step advances the counter, the τ slider reaches Python, and
-the camera image updates. Set VLA_SCT_SCREENSHOT=docs/app.png to refresh the README picture."""
+the page loads and draws, Step advances the counter and the camera image, the executed path is
+drawn in its colours in the live page (pixels of a screenshot), the event log shows the gate
+opening and the stop with their reasons, a knob moved while paused updates the gauge at once, and
+arrow keys on a focused slider move the slider, not the 3-D camera (while on the canvas they do).
+Set VLA_SCT_SCREENSHOT=docs/app.png to refresh the README picture."""
 
 from __future__ import annotations
 
@@ -21,7 +24,9 @@ from PIL import Image  # noqa: E402
 from playwright.sync_api import expect  # noqa: E402
 
 from app.main import AppConfig, serve  # noqa: E402
+from app.scene import EXECUTED, PERTURBED  # noqa: E402
 from sct_core.config import TUNABLES  # noqa: E402
+from sct_core.stack import RunSpec  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -41,23 +46,33 @@ def wait_for(predicate, timeout: float = 20.0, what: str = "condition"):
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("app")
-    cfg = AppConfig(port=0, memory=tmp / "memory.npz", record_dir=tmp / "rec", warmup_episodes=2)
+    run = RunSpec(memory=tmp / "memory.npz", record_dir=tmp / "rec", warmup_episodes=2)
+    cfg = AppConfig(run=run, port=0)
     with serve(cfg) as (session, url):
-        session.warm_up()  # so the memory tiles have something to show
+        session.warm_up()  # so the memory tiles have something to show and C can stop
         yield session, url
 
 
-def canvas_variance(page) -> float:
+def canvas_pixels(page) -> np.ndarray:
     # A clipped page screenshot: no element-stability wait (the canvas redraws continuously).
-    png = page.screenshot(clip=page.locator("canvas").first.bounding_box(), timeout=SLOW_MS)
-    return float(np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float).std())
+    png = page.screenshot(clip=page.locator("canvas[data-engine]").first.bounding_box(), timeout=SLOW_MS)
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
 
 
-def test_page_steps_tunes_and_updates_the_camera(app):
+def pixels_near(img: np.ndarray, rgb, tol: int = 30) -> int:
+    return int((np.abs(img - np.array(rgb, np.int16)).max(axis=2) <= tol).sum())
+
+
+def camera_position(session) -> np.ndarray:
+    (client,) = session.view.server.get_clients().values()
+    return np.array(client.camera.position, dtype=float)
+
+
+def test_page_steps_explains_and_keeps_keys_in_the_panel(app):
     session, url = app
     with open_page(url) as page:
         # the canvas draws the MuJoCo scene (not a blank clear colour)
-        wait_for(lambda: canvas_variance(page) > 5.0, timeout=180, what="the 3-D scene to draw")
+        wait_for(lambda: canvas_pixels(page).std() > 5.0, timeout=180, what="the 3-D scene to draw")
 
         counter = page.get_by_label("Step", exact=True)
         expect(counter).to_have_value("0", timeout=SLOW_MS)
@@ -68,29 +83,74 @@ def test_page_steps_tunes_and_updates_the_camera(app):
         assert len(session.episode.records) == 1
         wait_for(lambda: camera.get_attribute("src") != before, timeout=120, what="a new camera image")
 
-        # the τ slider: keyboard moves it one step; the value reaches the session and the controller
-        page.get_by_role("tab", name="SCT knobs").click()
-        tau = page.get_by_role("slider").nth(list(TUNABLES).index("tau"))
-        expect(tau).to_have_attribute("aria-valuenow", str(session.config.tau), timeout=SLOW_MS)
-        old = session.config.tau
-        tau.focus()
-        tau.press("ArrowRight")
-        step = TUNABLES["tau"].step
-        wait_for(
-            lambda: abs(session.config.tau - (old + step)) < 1e-9, timeout=120, what="tau to reach Python"
-        )
-        session.step()
-        assert abs(session.controller.config.tau - (old + step)) < 1e-9
-        expect(counter).to_have_value("2", timeout=SLOW_MS)
-
-        # play on (from Python: cheaper than more clicks) so the screenshot shows paths and plots
-        page.get_by_role("tab", name="Episode").click()
+        # play past the gate opening (step 24 on this episode) and the perturbed steps
         session.set_speed(0)
         session.play()
-        wait_for(lambda: len(session.episode.records) >= 60 or session.episode.done, timeout=90, what="play")
+        wait_for(lambda: len(session.episode.records) >= 45 or session.episode.done, timeout=90, what="play")
         session.pause()
+        session.wait_idle()
+        expect(page.get_by_text("gate opened (quality", exact=False).first).to_be_visible(timeout=SLOW_MS)
+        expect(page.get_by_text("paused", exact=True)).to_be_visible(timeout=SLOW_MS)
+
+        # the executed path in the live page is blue with orange perturbed steps (it drew white
+        # until a reload while viser's line kept a uniform-colour shader)
         dismiss_notifications(page)
-        page.set_viewport_size({"width": 1600, "height": 1400})  # tall enough to show the plots
+
+        def path_drawn() -> bool:
+            img = canvas_pixels(page)
+            Image.fromarray(img.astype(np.uint8)).save(Path(session.memory_path).parent / "canvas.png")
+            return pixels_near(img, EXECUTED) > 40 and pixels_near(img, PERTURBED) > 5
+
+        wait_for(path_drawn, timeout=180, what="blue and orange path pixels in the canvas")
+
+        # a knob moved while paused: the gauge shows the new threshold at once
+        page.get_by_role("tab", name="SCT knobs").click()
+        # sliders in page order: the timeline, then the knobs tab's (the other tabs are not shown)
+        q = page.get_by_role("slider").nth(1 + list(TUNABLES).index("quality_threshold"))
+        expect(q).to_have_attribute("aria-valuenow", "0.75", timeout=SLOW_MS)
+        wait_for(lambda: session.view.server.get_clients(), timeout=30, what="the client")
+        wait_for(lambda: camera_position(session) is not None, timeout=30, what="a camera")
+        start = camera_position(session)
+        q.focus()
+        for _ in range(3):
+            q.press("ArrowLeft")
+        wait_for(
+            lambda: abs(session.config.quality_threshold - 0.72) < 1e-9, timeout=120, what="q to reach Python"
+        )
+        expect(page.get_by_text("/ 0.720", exact=False).first).to_be_visible(timeout=SLOW_MS)
+        expect(page.get_by_text("knob quality threshold 0.73 -> 0.72", exact=False).first).to_be_visible(
+            timeout=SLOW_MS
+        )
+        # ... and the arrow keys moved the slider only: hold one down, the camera stays
+        page.keyboard.down("ArrowLeft")
+        time.sleep(1.5)
+        page.keyboard.up("ArrowLeft")
+        time.sleep(1.0)
+        np.testing.assert_allclose(camera_position(session), start, atol=1e-6)
+        # control: the same key held over the canvas does orbit the camera
+        page.locator("canvas[data-engine]").first.click(position={"x": 400, "y": 300})
+        page.keyboard.down("ArrowLeft")
+        time.sleep(1.5)
+        page.keyboard.up("ArrowLeft")
+        wait_for(
+            lambda: np.abs(camera_position(session) - start).max() > 1e-3,
+            timeout=60,
+            what="the camera to orbit",
+        )
+        session.set_param("quality_threshold", 0.75)
+
+        # a self-stopping episode: the stop and its reason in the log, the finished state
+        page.get_by_role("tab", name="Episode").click()
+        session.choose(init_state=1, protocol="self-stop")
+        result = session.run_to_end()
+        assert result.self_stopped
+        expect(page.get_by_text("stop issued (S_max", exact=False).first).to_be_visible(timeout=SLOW_MS)
+        expect(page.get_by_text("finished: self-stopped", exact=False).first).to_be_visible(timeout=SLOW_MS)
+
+        # scrub back to the gate opening for the screenshot: log, cursor and matched colours
+        session.request_scrub(40)
+        session.wait_idle()
+        page.set_viewport_size({"width": 1600, "height": 1500})  # tall enough for log and plots
         page.get_by_text("Scores and thresholds").wait_for(timeout=SLOW_MS)
         target = os.environ.get("VLA_SCT_SCREENSHOT")
         path = Path(target) if target else Path(session.memory_path).parent / "app.png"

@@ -38,10 +38,10 @@ SMALL = [
 ]  # fmt: skip
 
 
-def _cli(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+def _cli(*args: str, timeout: float = 180, command: str = "eval") -> subprocess.CompletedProcess:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     return subprocess.run(
-        [str(VLA_SCT), "eval", *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO
+        [str(VLA_SCT), command, *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO
     )
 
 
@@ -281,10 +281,13 @@ def _alive(pids: set[int]) -> set[int]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(400)
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_a_signal_stops_the_workers_and_the_run_resumes(tmp_path, signum):
+@pytest.mark.parametrize(
+    ("signum", "backend"), [(signal.SIGTERM, "local"), (signal.SIGINT, "local"), (signal.SIGTERM, "ray")]
+)
+def test_a_signal_stops_the_workers_and_the_run_resumes(tmp_path, signum, backend):
     out = tmp_path / "out"
     argv = [*SMALL, "--episodes-per-task", "8", "--max-steps", "60", "--workers", "2", "--out", str(out)]
+    argv += ["--backend", backend]
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.Popen(
         [str(VLA_SCT), "eval", *argv],
@@ -321,10 +324,12 @@ def test_a_signal_stops_the_workers_and_the_run_resumes(tmp_path, signum):
 
 
 # --- item 5: one run per output folder ---------------------------------------------------------------
-def test_a_second_eval_on_the_same_out_is_refused(tmp_path):
+@pytest.mark.parametrize("command", ["eval", "sweep"])
+def test_a_second_run_on_the_same_out_is_refused(tmp_path, command):
     (tmp_path / "episodes.jsonl").write_text('{"row": "none", "episode_id": "x", "outcome": "success"}\n')
+    args = SMALL if command == "eval" else SMALL[:-2]  # a sweep without SMALL's --modules none
     with OutputLock(tmp_path, command="vla-sct eval"):
-        proc = _cli(*SMALL, "--out", str(tmp_path))
+        proc = _cli(*args, "--out", str(tmp_path), command=command)
     _one_line(proc, 1, f"{tmp_path} is in use by another run: pid {os.getpid()} (vla-sct eval")
     assert (tmp_path / "episodes.jsonl").read_text().count("\n") == 1
     assert not (tmp_path / "run.json").exists()

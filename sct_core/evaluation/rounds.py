@@ -21,6 +21,7 @@ from sct_core.config import SCTConfig
 from sct_core.controller import SCTController
 from sct_core.evaluation.counterfactual import run_with_branch
 from sct_core.evaluation.results import ResultsStore, result_to_json
+from sct_core.evaluation.stopping import check_signals, signals_deferred
 from sct_core.evaluation.traces import TraceRecorder
 from sct_core.memory import ExperienceMemory
 from sct_core.records import EpisodeResult, episode_id, task_key
@@ -231,9 +232,11 @@ class RayBackend:
         refs = {self._task.remote(job, mem): i for i, (job, mem) in enumerate(items)}
         self._pending = list(refs)
         while self._pending:
-            done, self._pending = self._ray.wait(self._pending, num_returns=1)
-            for ref in done:
-                yield refs[ref], self._ray.get(ref)
+            with signals_deferred():  # a signal raised inside Ray's client becomes a SystemError
+                done, self._pending = self._ray.wait(self._pending, num_returns=1, timeout=0.5)
+                answers = [(refs[ref], self._ray.get(ref)) for ref in done]
+            check_signals()
+            yield from answers
 
     def close(self, kill: bool = False) -> None:
         """Shut Ray down (if this backend started it); `kill`: cancel the tasks in flight first."""

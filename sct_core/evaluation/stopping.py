@@ -24,23 +24,46 @@ class RunAborted(RuntimeError):
     """The run's first episodes all ended in error with the same message."""
 
 
+_SIGNALS: list[int] = []  # the signal that arrived within `on_signals`, if any
+_DEFERRED = [0]  # > 0 inside `signals_deferred`
+
+
 @contextlib.contextmanager
 def on_signals() -> Iterator[None]:
-    """Within the block, SIGTERM and SIGINT raise `Interrupted` in the main thread once; later
-    signals are ignored while the run shuts its workers down. The old handlers come back on exit."""
-    fired = []
+    """Within the block, SIGTERM and SIGINT raise `Interrupted` in the main thread once (at the
+    next `check_signals` inside `signals_deferred`); later signals are ignored while the run
+    shuts its workers down. The old handlers come back on exit."""
 
     def handler(signum, _frame):
-        if not fired:
-            fired.append(signum)
-            raise Interrupted(signum)
+        if not _SIGNALS:
+            _SIGNALS.append(signum)
+            if not _DEFERRED[0]:
+                raise Interrupted(signum)
 
+    _SIGNALS.clear()
     old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         yield
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """A signal arriving inside only marks the run interrupted (for code, such as Ray's compiled
+    client, that an exception raised in the middle of would garble); `check_signals` after it."""
+    _DEFERRED[0] += 1
+    try:
+        yield
+    finally:
+        _DEFERRED[0] -= 1
+
+
+def check_signals() -> None:
+    """Raise `Interrupted` if a signal arrived inside `signals_deferred`."""
+    if _SIGNALS:
+        raise Interrupted(_SIGNALS[0])
 
 
 def _shape(message: str) -> str:

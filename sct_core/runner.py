@@ -57,18 +57,9 @@ class Episode:
     Between steps, `snapshot()` / `fork(snapshot)` / `restore(snapshot)` branch it (`sct_core.fork`)."""
 
     # the episode's own state that a snapshot copies (besides obs and records)
-    _SNAPSHOT_FIELDS = (
-        "_rng",
-        "_steps",
-        "_perturbed",
-        "_gate_activated",
-        "_stopped",
-        "_first_goal",
-        "_grasp_end",
-        "_closing",
-        "_feats",
-        "_acts",
-        "_success_image",
+    _SNAPSHOT_FIELDS = tuple(
+        "_rng _steps _perturbed _gate_activated _stopped _first_goal _grasp_end _closing _feats _acts "
+        "_success_image".split()
     )
 
     def __init__(

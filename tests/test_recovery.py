@@ -6,7 +6,12 @@ checked for its message and for keeping what was already written.
 - truncated, empty and random-bytes recordings: `replay --summary` / `--dry-run` say so in a line;
 - a random-bytes or incomplete memory file: the message says what was found;
 - the output-folder lock: a second holder is refused naming the pid, a dead holder's lock is taken;
-- `calibrate --suites nosuch`, `--init-states 99`: one-line errors naming the valid range.
+- `calibrate --suites nosuch`, `--init-states 99`: one-line errors naming the valid range;
+- `vla-sct app`: out-of-range task / initial state / window, unreadable or incompatible memory files
+  (`--memory-reset`), a taken port, `--host 0.0.0.0`, a dead remote policy server.
+
+The eval cases (errors on resume, set-up checks, signals, the lock on `--out`, out-of-range
+actions) are in `test_recovery_eval.py`.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Failure recovery of `vla-sct eval` (issue #11, items 1-5): each case on a real subprocess or a
+"""Failure recovery of `vla-sct eval` (issue #11, items 1-6): each case on a real subprocess or a
 real policy server on 127.0.0.1, checked for its one-line message and for keeping what was already
 written.
 
@@ -6,7 +6,8 @@ written.
 - set-up mistakes stop before the first episode; the same error in the first N episodes stops the run;
 - `--save-memory` and `--memory` are checked first; summary and tables are written before the save;
 - SIGTERM / SIGINT: workers stopped, one line, resumable;
-- a second run on the same `--out` is refused.
+- a second run on the same `--out` is refused;
+- out-of-range actions are counted or a policy error; `--episode-timeout-s` ends an episode.
 """
 
 from __future__ import annotations

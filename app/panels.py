@@ -32,6 +32,18 @@ class Controls(Protocol):
     def request_reload_memory(self) -> None: ...
     def request_scrub(self, step: int) -> None: ...
     def set_pause_on(self, kind: str, on: bool) -> None: ...
+    def request_fork(self, bare: bool) -> None: ...
+
+
+FORK_HINT = "a branch from the timeline's step with the current knobs"
+BARE_HINT = "a branch from the timeline's step with every SCT module off: what the policy alone does"
+
+
+def fork_buttons(server: viser.ViserServer, controls: Controls) -> viser.GuiButtonGroupHandle:
+    """ "Fork from here" and "Without SCT from here" (at the timeline's step)."""
+    group = server.gui.add_button_group("Branch", ("Fork from here", "Without SCT from here"))
+    group.on_click(lambda event: controls.request_fork(event.target.value.startswith("Without")))
+    return group
 
 
 @dataclass(frozen=True)
@@ -143,6 +155,8 @@ class KnobsPanel:
             "Re-run with these knobs", icon=viser.Icon.REFRESH, hint="same initial state and seed"
         )
         self.rerun.on_click(lambda _: controls.request_rerun())
+        self.forks = fork_buttons(server, controls)
+        self.fork_note = gui.add_markdown(" ", visible=False)
         self.module_ab = gui.add_checkbox(
             "A+B: evaluate + perturb", cfg.module_ab, hint="trajectory evaluation gate and grasp perturbation"
         )
@@ -169,6 +183,16 @@ class KnobsPanel:
 
     def _set(self, path: str, value: object) -> None:
         self._controls.set_param(path, value)
+
+    def show_fork_state(self, reason: str) -> None:
+        show_fork_state(self.forks, self.fork_note, reason)
+
+
+def show_fork_state(group, note, reason: str) -> None:
+    """Hide the fork buttons and say why (viser's button groups cannot be disabled)."""
+    group.visible = not reason
+    note.visible = bool(reason)
+    note.content = f"_forks are off: {reason}_" if reason else " "
 
 
 class MemoryPanel:
@@ -243,6 +267,8 @@ class TimelinePanel:
             hint="scrub the current run (from its records; the simulation is not touched)",
         )
         self.jump = gui.add_dropdown("Go to event", (self.NONE,))
+        self.forks = fork_buttons(server, controls)
+        self.fork_note = gui.add_markdown(" ", visible=False)
         self.log = gui.add_html(render_log([]))
         self._targets: dict[str, int] = {}
         self._muted = False
@@ -253,6 +279,9 @@ class TimelinePanel:
                 controls.request_scrub(self._targets[self.jump.value])
 
         self.jump.on_update(jump)
+
+    def show_fork_state(self, reason: str) -> None:
+        show_fork_state(self.forks, self.fork_note, reason)
 
     def show(self, steps: int, at: int) -> None:
         self._muted = True

@@ -20,6 +20,9 @@ EXECUTED = (31, 119, 180)
 PERTURBED = (255, 127, 14)
 BARE = (150, 150, 150)
 PREVIOUS = (148, 103, 189)
+# Earlier runs kept beside the current one (re-runs and forks), newest first.
+KEPT_COLOURS = (PREVIOUS, (140, 86, 75), (227, 119, 194))
+FORK = (20, 20, 20)
 GATE = (214, 39, 40)
 POLICY_ARROW = (120, 120, 120)
 LWME_ARROW = (44, 160, 44)
@@ -157,7 +160,16 @@ class SceneView:
         empty = segments(np.zeros((1, 3)))
         # The previous run is drawn wider, under the current one: where both runs agree it shows
         # as a purple border around the blue path; where they part, on its own.
-        self.previous = scene.add_line_segments("/sct/previous_path", empty, PREVIOUS, thickness=0.02)
+        self.kept = [
+            scene.add_line_segments(f"/sct/kept_path_{i}", empty, colour, thickness=0.02 - 0.004 * i)
+            for i, colour in enumerate(KEPT_COLOURS)
+        ]
+        self.kept_forks = [
+            scene.add_icosphere(f"/sct/kept_fork_{i}", radius=0.012, color=colour, visible=False)
+            for i, colour in enumerate(KEPT_COLOURS)
+        ]
+        self.previous = self.kept[0]
+        self.fork_marker = scene.add_icosphere("/sct/fork_point", radius=0.012, color=FORK, visible=False)
         self.bare = scene.add_line_segments("/sct/bare_path", empty, BARE, thickness=0.005)
         self.executed = scene.add_line_segments(
             "/sct/executed_path", empty, segment_colors(np.zeros(1, bool), 1), thickness=0.008
@@ -175,7 +187,8 @@ class SceneView:
             head_length=0.02,
             visible=False,
         )
-        self.previous.visible = False
+        for line in self.kept:
+            line.visible = False
 
     # -- per step -------------------------------------------------------------------------------
 
@@ -200,11 +213,25 @@ class SceneView:
 
     def show_previous(self, path: np.ndarray | None) -> None:
         """The path of the run before the last "Re-run", for comparison (None hides it)."""
-        if path is None or len(path) < 2:
-            self.previous.visible = False
-            return
-        self.previous.points = segments(path)
-        self.previous.visible = True
+        self.show_kept([] if path is None else [(path, None)])
+
+    def show_kept(self, runs: list[tuple[np.ndarray, np.ndarray | None]]) -> None:
+        """Earlier runs' paths (newest first, up to len(KEPT_COLOURS)), each drawn wider than the
+        current path and under it, with a dot at the point a fork left it (None: no fork)."""
+        for i, (line, dot) in enumerate(zip(self.kept, self.kept_forks, strict=True)):
+            path, fork = runs[i] if i < len(runs) else (None, None)
+            line.visible = path is not None and len(path) >= 2
+            if line.visible:
+                line.points = segments(path)
+            dot.visible = fork is not None
+            if fork is not None:
+                dot.position = tuple(float(x) for x in fork)
+
+    def mark_fork(self, position: np.ndarray | None) -> None:
+        """A dark dot where the current run was forked from its parent (None hides it)."""
+        self.fork_marker.visible = position is not None
+        if position is not None:
+            self.fork_marker.position = tuple(float(x) for x in position)
 
     def mark_gate(self, position: np.ndarray | None, step: int = -1) -> None:
         """The red dot where the gate opened; `step` is the page's (1-based) step."""

@@ -23,7 +23,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from app.view import AppView
-from sct_core.config import TUNABLES, SCTConfig, get_path, replace_path
+from sct_core.config import TUNABLES, SCTConfig, get_path, modules_name, replace_path, with_modules
+from sct_core.fork import EpisodeSnapshot, SnapshotUnsupported
 from sct_core.memory import ExperienceMemory
 from sct_core.records import PROTOCOLS, EpisodeResult, StepRecord
 from sct_core.runner import Episode
@@ -93,6 +94,10 @@ class Session:
         self.memory_path = Path()
         self._playing = False
         self.pause_on: set[str] = set()  # log-line kinds that pause playback ("gate", "stop", "goal")
+        # snapshots[k]: the run before its step k (0-based), with the episode it was taken from
+        # (a fork's first steps are its parent's); what "Fork from here" continues
+        self.snapshots: list[tuple[Episode, EpisodeSnapshot]] = []
+        self.fork_unavailable = ""  # why snapshots cannot be taken ("" when they can)
         self.speed = 20.0  # steps per second; 0 = as fast as possible
         self.steps_run = 0
         self._lock = threading.RLock()
@@ -148,6 +153,8 @@ class Session:
             )
             self.view.show_choice(self.stack.tasks(), c, self.episode.task.num_init_states)
             self.episode.start()
+            self.snapshots = []
+            self._snapshot()
             self.view.show_recording(self._recording_path(), self.record_mode)
             if self.episode.done:
                 self._finish()
@@ -163,6 +170,7 @@ class Session:
                 return None
             record = self.episode.step()
             self.steps_run += 1
+            self._snapshot()
             paused_by = self.pause_on & self.view.new_kinds
             if self.episode.done:
                 self._finish()
@@ -223,6 +231,29 @@ class Session:
                 label = KNOB_LABELS.get(path, path)
                 self.view.show_config(self.config, (label, old, new) if new != old else None)
             return self.config
+
+    @on_worker
+    def fork(self, step: int, bare: bool = False) -> None:
+        """A branch of the current run from page step `step` (its first `step` steps are the
+        run's own): current knobs, or every module off with `bare` ("Without SCT from here").
+        The run it leaves stays on the page beside it."""
+        with self._lock:
+            if self.fork_unavailable:
+                raise RuntimeError(f"cannot fork: {self.fork_unavailable}")
+            if not 0 <= step < len(self.snapshots):
+                raise ValueError(f"no snapshot before step {step + 1}: the run has {len(self.snapshots)}")
+            owner, snapshot = self.snapshots[step]
+            config = with_modules(self.config, "none") if bare else self.config
+            self.playing = False
+            self.view.begin_fork(step, modules_name(config))
+            recorder = self.stack.recorder
+            observers = (self.view,) + ((recorder,) if recorder is not None else ())
+            self.episode = owner.fork(snapshot, config=config, observers=observers)
+            self.snapshots = self.snapshots[:step]
+            self._snapshot()
+            self.view.show_recording(self._recording_path(), self.record_mode)
+            if self.episode.done:
+                self._finish()
 
     def set_pause_on(self, kind: str, on: bool) -> None:
         """Pause playback at a step whose log has a line of this kind ("gate", "stop", "goal")."""
@@ -320,6 +351,18 @@ class Session:
         self.playing = False
         self._submit(lambda: self.view.show_at(step))
 
+    def request_fork(self, bare: bool) -> None:
+        """Fork at the timeline's step (the latest when it follows the run), then play."""
+
+        def go() -> None:
+            at = self.view.cursor if self.view.cursor is not None else len(self.episode.records)
+            if at == len(self.snapshots):  # a finished run: from just before its last step
+                at -= 1
+            self.fork(at, bare)
+            self.playing = True
+
+        self._submit(go)
+
     def request_choice(self, **changes) -> None:
         self._submit(lambda: self.choose(**changes))
 
@@ -409,6 +452,17 @@ class Session:
             self.stack.controller.set_memory(self.memory)
             self._show_memory("learned from this success; saved")
         self.view.show_recording(self._recording_path(), self.record_mode)
+
+    def _snapshot(self) -> None:
+        """Keep the state before the next step (about 10 KB and under a millisecond on the
+        embedded benchmark); a policy or env without state says why forks are off."""
+        if self.fork_unavailable or self.episode is None or self.episode.done:
+            return
+        try:
+            self.snapshots.append((self.episode, self.episode.snapshot()))
+        except SnapshotUnsupported as exc:
+            self.fork_unavailable = str(exc)
+            self.view.show_forks_unavailable(self.fork_unavailable)
 
     def _recording_path(self) -> str | None:
         path = getattr(self.stack.recorder, "path", None)

@@ -5,11 +5,14 @@ touched), and shows what the session reports (state, knobs, memory, warm-up)."""
 
 from __future__ import annotations
 
+import html
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import viser
 
 from app.events import LogLine, knob_line, record_lines
@@ -17,7 +20,7 @@ from app.gauges import Thresholds
 from app.history import History
 from app.images import not_checked
 from app.layout import Page
-from app.scene import SceneView
+from app.scene import KEPT_COLOURS, SceneView
 from sct_core.config import SCTConfig
 from sct_core.envs.base import TaskSpec
 from sct_core.memory import ExperienceMemory
@@ -113,6 +116,28 @@ def score_note(history: History, cfg: SCTConfig | None) -> str:
     return f"scored at step {at} (window {window}); the scores are final"
 
 
+@dataclass
+class KeptRun:
+    """An earlier run kept on the page beside the current one (after a re-run or a fork)."""
+
+    label: str
+    path: np.ndarray  # (N, 3) executed end-effector path
+    outcome: str  # its outcome line, or where it was left
+    fork_point: np.ndarray | None = None  # where a fork left it
+
+
+def runs_html(current: str, state: str, kept: list[KeptRun]) -> str:
+    """The run list: the current run and the kept ones, each with its colour and outcome."""
+
+    def dot(rgb) -> str:
+        return f'<span style="color:rgb{tuple(rgb)}">●</span>'
+
+    rows = [f"{dot((31, 119, 180))} <b>{html.escape(current)}</b> (current): {html.escape(state)}"]
+    for run, colour in zip(kept, KEPT_COLOURS, strict=False):
+        rows.append(f"{dot(colour)} {html.escape(run.label)}: {html.escape(run.outcome)}")
+    return '<div style="font-size:0.78em;padding:0 1em 0 0.75em">' + "<br>".join(rows) + "</div>"
+
+
 class AppView:
     """Created once per server; the session calls it (through the runner) under its lock."""
 
@@ -137,6 +162,10 @@ class AppView:
         self.log: list[LogLine] = []
         self.new_kinds: frozenset[str] = frozenset()  # kinds of the lines the last step added
         self._seen: set[str] = set()
+        self.kept: list[KeptRun] = []  # earlier runs, newest first
+        self.run_label = "run 1"
+        self._runs = 1
+        self._prefix: list[StepRecord] = []  # a fork's parent records before the fork step
         self.max_steps = 1
         self.headline = "no episode yet"
         self._scene_due: StepRecord | None = None  # the latest step not yet in the 3-D scene
@@ -162,11 +191,16 @@ class AppView:
         self.meta = meta
         scene, frame = meta.scene, meta.initial
         self.max_steps = int(meta.task.max_steps)
-        self.history = History()
-        self.records = []
+        prefix = self._prefix if meta.fork_step is not None else []
+        self._prefix = []
+        self.history = History.of(prefix)
+        self.records = list(prefix)
         self.result = None
         self.cursor = None
-        self.log = [line for line in self.log if line.kind == "warm-up"][-4:]
+        if prefix:  # a fork shares its parent's past, events included
+            self.log = [line for line in self.log if line.step <= len(prefix) and line.kind != "outcome"]
+        else:
+            self.log = [line for line in self.log if line.kind == "warm-up"][-4:]
         self._seen = set()
         self.new_kinds = frozenset()
         self._scene_due = self._gui_due = None
@@ -180,6 +214,13 @@ class AppView:
         self.page.plots.update(self.history)
         self._show_frame_images()
         self.scene.update_bodies(frame.body_xpos, frame.body_xquat)
+        fork = meta.fork_step
+        self.scene.mark_fork(prefix[-1].eef_pos if fork and prefix else None)
+        if prefix:
+            with self.server.atomic():
+                self._draw_scene(prefix[-1], self.history)
+                self._draw_gui(prefix[-1], self.history, live=True)
+            self.log.append(LogLine(len(prefix), f"{self.run_label} starts here", "knob"))
         self._show_state()
         self._show_timeline()
         self._show_log()
@@ -304,6 +345,8 @@ class AppView:
             f'<div style="padding:0 1em 0 0.75em"><span style="display:inline-block;padding:1px 8px;'
             f'border-radius:8px;background:{colour};color:white;font-size:0.85em">{text}</span></div>'
         )
+        if self.kept:
+            self.page.previous.content = runs_html(self.run_label, text, self.kept)
 
     def show_config(self, config: SCTConfig, change: tuple[str, object, object] | None = None) -> None:
         """The session's knobs changed (or were set): header, gauges' thresholds and the log now."""
@@ -368,12 +411,32 @@ class AppView:
     # -- extras ---------------------------------------------------------------------------------
 
     def show_previous_run(self) -> None:
-        """Keep this run's path and outcome on screen as the comparison for the next (re-)run."""
-        self.scene.show_previous(self.history.path() if len(self.history) else None)
-        if self.result is not None:
-            text = outcome_line(self.result)
-        elif self.records:
-            text = f"stopped by the re-run at step {len(self.records)}"
-        else:
-            text = ""
-        self.page.previous.content = f"<small>previous run (purple): {text}</small>" if text else " "
+        """Keep this run's path and outcome on screen as the comparison for the next re-run."""
+        self._keep_current(None)
+        self._runs += 1
+        self.run_label = f"run {self._runs} (re-run)"
+
+    def begin_fork(self, step: int, modules: str) -> None:
+        """The session forks the current run at page step `step` (its first `step` records are
+        the fork's too): keep this run beside it and label the fork."""
+        parent = self.run_label.split(" (")[0]
+        self._prefix = self.records[:step]
+        fork_point = self._prefix[-1].eef_pos if self._prefix else None
+        self._keep_current(fork_point)
+        self._runs += 1
+        self.run_label = f"run {self._runs} (fork of {parent} at step {step}, modules {modules})"
+
+    def _keep_current(self, fork_point: np.ndarray | None) -> None:
+        if self.records:
+            if self.result is not None:
+                outcome = outcome_line(self.result).replace("**", "")
+            else:
+                outcome = f"left at step {len(self.records)}"
+            run = KeptRun(self.run_label, History.of(self.records).path(), outcome, fork_point)
+            self.kept = [run, *self.kept][: len(KEPT_COLOURS)]
+        self.scene.show_kept([(run.path, run.fork_point) for run in self.kept])
+
+    def show_forks_unavailable(self, reason: str) -> None:
+        """Forks cannot be made in this session (e.g. a remote policy has no state to snapshot)."""
+        self.page.timeline.show_fork_state(reason)
+        self.page.knobs.show_fork_state(reason)

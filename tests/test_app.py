@@ -636,3 +636,36 @@ def test_rerun_keeps_the_previous_outcome_on_the_page(app):
     app.rerun()
     assert "previous run (purple): **" in app.view.page.previous.content
     assert "steps" in app.view.page.previous.content
+
+
+def test_fork_from_a_scrubbed_step_continues_the_run_and_keeps_the_parent_beside_it(app):
+    page = app.view.page
+    app.warm_up(2)
+    first = app.run_to_end()
+    path = app.view.history.path()
+    parent_file = app.stack.recorder.path
+    page.timeline.slider.value = 30  # scrub back, then the button
+    app.wait_idle()
+    app.view.page.timeline.forks.value = "Fork from here"
+    app.wait_idle()
+    app.pause()
+    fork = app.run_to_end()
+    # same knobs from the same state: the identical continuation, through the app
+    np.testing.assert_array_equal(app.view.history.path(), path)
+    assert (fork.outcome, fork.steps) == (first.outcome, first.steps)
+    assert app.episode.records[30].step == 30 and len(app.view.records) == len(path)
+    assert app.view.scene.kept[0].visible and app.view.scene.kept_forks[0].visible
+    np.testing.assert_allclose(app.view.scene.kept_forks[0].position, path[29], atol=1e-6)
+    # without SCT after step 23 (the gate opened at 24): another continuation
+    app.fork(23, bare=True)
+    bare = app.run_to_end()
+    assert app.episode.controller.config.module_ab is False
+    assert not np.array_equal(app.view.history.path()[: len(path)], path[: len(app.view.history.path())])
+    assert bare.perturbed_steps == 0 and first.perturbed_steps > 0
+    runs = page.previous.content
+    assert (
+        "fork of run 2 at step 23, modules none" in runs and "fork of run 1 at step 30, modules all" in runs
+    )
+    assert runs.count("finished:") == 1 and runs.count(" at step ") >= 3  # an outcome for each
+    # each branch has its own recording, naming its parent
+    assert app.stack.recorder.path != parent_file and parent_file.exists()

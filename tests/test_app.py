@@ -632,10 +632,12 @@ def test_warm_up_hides_play_and_step_while_it_runs(app):
 
 
 def test_rerun_keeps_the_previous_outcome_on_the_page(app):
-    app.run_to_end()
+    result = app.run_to_end()
     app.rerun()
-    assert "previous run (purple): **" in app.view.page.previous.content
-    assert "steps" in app.view.page.previous.content
+    runs = app.view.page.previous.content
+    assert "rgb(148, 103, 189)" in runs  # the previous run's colour (purple) ...
+    assert f"run 1: {result.outcome.upper()} at step {last_step(result)}" in runs  # ... and outcome
+    assert "run 2 (re-run)" in runs
 
 
 def test_fork_from_a_scrubbed_step_continues_the_run_and_keeps_the_parent_beside_it(app):

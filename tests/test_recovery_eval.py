@@ -152,6 +152,22 @@ def test_an_error_in_a_merged_round_reruns_the_row_from_that_round(server, tmp_p
     assert not list((broken / "memory").glob("*retry*"))  # the retry point is gone once it is run
 
 
+@pytest.mark.timeout(300)
+def test_an_error_in_the_warm_up_reruns_the_rows_that_used_its_memory(server, tmp_path):
+    argv = [*_remote(server), "--modules", "all", "--max-steps", "220", "--fail-fast", "0"]
+    argv += ["--warmup-episodes", "2", "--episodes-per-task", "2", "--round-size", "1"]
+    clean, broken = tmp_path / "clean", tmp_path / "broken"
+    assert eval_main([*argv, "--out", str(clean)]) == 0
+    server.switch.fail = 1  # the first warm-up episode errors; the rows run on a smaller memory
+    assert eval_main([*argv, "--out", str(broken)]) == 0
+    assert [e["row"] for e in _latest(broken).values() if e["outcome"] == "error"] == ["warmup"]
+    assert eval_main([*argv, "--out", str(broken)]) == 0
+    strip = lambda eps: {k: {f: v for f, v in e.items() if f != "wall_time_s"} for k, e in eps.items()}  # noqa: E731
+    assert strip(_latest(broken)) == strip(_latest(clean))
+    warm = [e for e in _latest(clean).values() if e["row"] == "warmup"]
+    assert warm[0]["outcome"] == "success"  # the errored episode mattered to the rows' memory
+
+
 # --- item 2: set-up mistakes stop before the first episode ---------------------------------------
 @pytest.mark.parametrize(
     ("args", "fragments"),

@@ -305,7 +305,12 @@ def run_rows(
             if warm:
                 bar.set_description("warm-up")
                 warm_run = RowRun("warmup", warm, store, cfg.round_size, keep_errors=keep)
+                before = store.load_checkpoint("warmup")[1]
                 memory = warm_run.run(memory, backend, progress("warmup"))
+                if before is not None and before != memory:  # re-run errors changed it: the rows
+                    for name, _, _ in row_jobs:  # ran on the old one, so each runs again from its start
+                        if store.checkpoint_state(name):
+                            store.save_checkpoint(name, 0, memory, redo=True)
             last = memory
             for name, jobs, extra in row_jobs:
                 bar.set_description(str(name))

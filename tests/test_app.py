@@ -671,3 +671,31 @@ def test_fork_from_a_scrubbed_step_continues_the_run_and_keeps_the_parent_beside
     assert runs.count("finished:") == 1 and runs.count(" at step ") >= 3  # an outcome for each
     # each branch has its own recording, naming its parent
     assert app.stack.recorder.path != parent_file and parent_file.exists()
+
+
+def test_replay_without_a_display_offers_the_web_viewer_and_exports_the_video(
+    app, tmp_path, monkeypatch, capsys
+):
+    from sct_core.recording import replay
+
+    result = app.run_to_end()
+    path = app.stack.recorder.path
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(replay.sys, "platform", "linux")
+    monkeypatch.setattr(replay.subprocess, "call", lambda cmd: pytest.fail(f"viewer started: {cmd}"))
+    assert replay.main([str(path)], "vla-sct replay") == 1
+    err = capsys.readouterr().err
+    assert "no display" in err and f"vla-sct replay {path} --web" in err
+    cmd, url = replay.web_viewer_command(path, 9390)
+    assert cmd[-1] == str(path) and "--web-viewer" in cmd and cmd[cmd.index("--bind") + 1] == "127.0.0.1"
+    assert url.startswith("http://127.0.0.1:9390/?url=") and "127.0.0.1%3A9391" in url
+    out = tmp_path / "episode.mp4"
+    assert replay.main([str(path), "--video", str(out)], "vla-sct replay") == 0
+    import av
+
+    with av.open(str(out)) as video:
+        frames = [f.to_ndarray(format="rgb24") for f in video.decode(video=0)]
+    assert len(frames) == len(app.episode.records) == last_step(result)
+    last = app.episode.records[-1].images["agentview"].astype(float)
+    assert np.abs(frames[-1].astype(float) - last).mean() < 12  # the episode's last view, lossy

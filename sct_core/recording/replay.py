@@ -1,10 +1,14 @@
-"""`vla-sct replay FILE [--summary | --dry-run]`: open a recorded episode in the Rerun viewer that
-ships with rerun-sdk, print what the file holds (metadata, outcome, key events) without a viewer,
-or check the file and print the viewer command. A truncated file says where it ends ("truncated
-after step N, outcome unknown"); a file that is no recording gets one line and exit status 1."""
+"""`vla-sct replay FILE [--summary | --dry-run | --web | --video OUT.mp4]`: open a recorded episode in
+the Rerun viewer that ships with rerun-sdk (native, or `--web`: its web viewer served on
+127.0.0.1, URL printed), print what the file holds (metadata, outcome, key events) without a
+viewer, check the file and print the viewer command, or export the agentview camera as an MP4.
+A truncated file says where it ends ("truncated after step N, outcome unknown"); a file that is
+no recording gets one line and exit status 1. Without a display (no DISPLAY / WAYLAND_DISPLAY on
+Linux) the native viewer cannot open a window: replay says so and offers `--web`."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -28,6 +32,17 @@ class ReplayConfig:
     dry_run: bool = False
     """check the file (one line: complete or where it is truncated) and print the viewer command
     instead of running it; exit status 1 if the file is truncated or no recording"""
+    web: bool = False
+    """open Rerun's web viewer instead of the native one: served on 127.0.0.1 (--web-port, and
+    --web-port + 1 for its data), the URL is printed; for machines without a display"""
+    web_port: int = 9090
+    """port of the web viewer with --web"""
+    video: Path | None = None
+    """write the camera's frames to this .mp4 (H.264, one frame per control step) and exit"""
+    camera: str = "agentview"
+    """camera to export with --video"""
+    fps: float = 20.0
+    """frames per second of the --video file (the embedded benchmark and LIBERO step at 20 Hz)"""
 
     def __post_init__(self) -> None:
         path = Path(self.file)
@@ -35,6 +50,12 @@ class ReplayConfig:
             raise ValueError(f"file must be a .rrd recording, got {str(path)!r}")
         if not path.is_file():
             raise ValueError(f"file does not exist: {str(path)!r}")
+        if self.video is not None and Path(self.video).suffix != ".mp4":
+            raise ValueError(f"--video must name an .mp4 file, got {str(self.video)!r}")
+        if not 1 <= self.web_port <= 65534:
+            raise ValueError(f"--web-port must be in [1, 65534], got {self.web_port}")
+        if not self.fps > 0:
+            raise ValueError(f"--fps must be > 0, got {self.fps}")
 
 
 def viewer_command(path: Path) -> list[str]:
@@ -44,6 +65,43 @@ def viewer_command(path: Path) -> list[str]:
     script = Path(sys.executable).with_name("rerun")
     launcher = [str(script)] if script.is_file() else [sys.executable, "-m", "rerun"]
     return [*launcher, "--bind", "127.0.0.1", str(path)]
+
+
+def web_viewer_command(path: Path, port: int) -> tuple[list[str], str]:
+    """Rerun's web viewer on 127.0.0.1:`port` (its data on `port` + 1), and the URL to open."""
+    cmd = viewer_command(path)
+    cmd[-1:-1] = ["--web-viewer", "--web-viewer-port", str(port), "--port", str(port + 1)]
+    url = f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port + 1}%2Fproxy"
+    return cmd, url
+
+
+def has_display(environ=os.environ, platform: str = sys.platform) -> bool:
+    """Whether a native viewer can open a window (on Linux: an X11 or Wayland display is set)."""
+    if not platform.startswith("linux"):
+        return True
+    return bool(environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"))
+
+
+def export_video(rec: Recording, camera: str, out: Path, fps: float) -> int:
+    """Write the camera's recorded frames (decoded from the file's video or JPEGs) to an H.264
+    .mp4; returns the number of frames."""
+    import av
+
+    frames = rec.camera_frames(camera)
+    if not frames:
+        cameras = ", ".join((rec.meta or {}).get("cameras", [])) or "none"
+        raise RecordingError(f"{rec.path}: camera {camera!r} has no frames (recorded cameras: {cameras})")
+    first = next(iter(frames.values()))
+    h, w = first.shape[0] // 2 * 2, first.shape[1] // 2 * 2  # yuv420p needs even sides
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with av.open(str(out), "w") as container:
+        stream = container.add_stream("libx264", rate=round(fps))
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        for step in sorted(frames):
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(frames[step][:h, :w, :3]), format="rgb24")
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode())
+    return len(frames)
 
 
 def _fmt(x: float) -> str:
@@ -112,7 +170,7 @@ def check(rec: Recording) -> str:
 
 def main(argv: list[str], prog: str) -> int:
     cfg = tyro.cli(ReplayConfig, args=argv, prog=prog)  # a missing or non-.rrd FILE exits 2
-    if cfg.summary or cfg.dry_run:
+    if cfg.summary or cfg.dry_run or cfg.video is not None:
         try:
             rec = read_recording(cfg.file)
         except RecordingError as exc:
@@ -121,9 +179,29 @@ def main(argv: list[str], prog: str) -> int:
     if cfg.summary:
         print(summarize(rec))
         return 0
-    cmd = viewer_command(Path(cfg.file))
+    if cfg.video is not None:
+        try:
+            n = export_video(rec, cfg.camera, Path(cfg.video), cfg.fps)
+        except RecordingError as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return 1
+        print(f"wrote {cfg.video}: {n} frames of {cfg.camera} at {cfg.fps:g} fps")
+        return 0
+    if cfg.web:
+        cmd, url = web_viewer_command(Path(cfg.file), cfg.web_port)
+        print(f"Rerun web viewer: open {url}  (Ctrl+C to stop)", flush=True)
+    else:
+        cmd = viewer_command(Path(cfg.file))
     if cfg.dry_run:
         print(check(rec), file=sys.stderr)
         print(" ".join(cmd))
         return 1 if rec.truncation else 0
+    if not cfg.web and not has_display():
+        print(
+            f"{prog}: no display (DISPLAY and WAYLAND_DISPLAY are unset), so the native viewer cannot "
+            f"open a window. Use the web viewer: {prog} {cfg.file} --web (served on 127.0.0.1), or "
+            f"export the camera: {prog} {cfg.file} --video out.mp4",
+            file=sys.stderr,
+        )
+        return 1
     return subprocess.call(cmd)

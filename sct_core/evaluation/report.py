@@ -52,22 +52,35 @@ def read_episodes(folder: Path) -> list[dict] | None:
         return [json.loads(line) for line in f if line.strip()]
 
 
-def rows_from_json(rows: list[dict]) -> list[RowStats]:
-    names = {f.name for f in dataclasses.fields(RowStats)}
-    return [RowStats(**{k: (math.nan if v is None else v) for k, v in r.items() if k in names}) for r in rows]
+def rows_from_json(rows: list[dict], fresh: dict[tuple[str, str], RowStats] | None = None) -> list[RowStats]:
+    """`RowStats` from summary.json's rows; a field the summary predates comes from `fresh` (the
+    same row recomputed from the episodes), else nan."""
+    out = []
+    for r in rows:
+        base = (fresh or {}).get((r["row"], r["suite"]))
+        values = {f.name: getattr(base, f.name) if base else math.nan for f in dataclasses.fields(RowStats)}
+        values.update({k: (math.nan if v is None else v) for k, v in r.items() if k in values})
+        out.append(RowStats(**values))
+    return out
+
+
+def _fresh(summary: dict, episodes: list[dict]) -> dict[tuple[str, str], RowStats]:
+    baseline = "none" if any(r["row"] == "none" for r in summary["rows"]) else None
+    return {(s.row, s.suite): s for s in aggregate(episodes, baseline=baseline)}
 
 
 def check_against_episodes(summary: dict, episodes: list[dict]) -> None:
     """The summary's per-row counts are those its episodes give (raises ValueError naming the first
     row that differs). Wall-time columns are compared to 1e-9 relative."""
-    rows = [r for r in summary["rows"]]
-    baseline = "none" if any(r["row"] == "none" for r in rows) else None
-    fresh = {(s.row, s.suite): s for s in aggregate(episodes, baseline=baseline)}
-    for r in rows_from_json(rows):
-        got = fresh.get((r.row, r.suite))
+    fresh = _fresh(summary, episodes)
+    for row in summary["rows"]:
+        got = fresh.get((row["row"], row["suite"]))
         if got is None:
-            raise ValueError(f"summary row {r.row}/{r.suite} has no episodes in {EPISODES}")
+            raise ValueError(f"summary row {row['row']}/{row['suite']} has no episodes in {EPISODES}")
+        r = rows_from_json([row], fresh)[0]
         for f in dataclasses.fields(RowStats):
+            if f.name not in row:  # a field the summary predates: nothing to check
+                continue
             a, b = getattr(r, f.name), getattr(got, f.name)
             same = (isinstance(a, float) and math.isnan(a) and math.isnan(b)) or a == b
             if not same and f.name in _VOLATILE:
@@ -133,9 +146,10 @@ def report_markdown(folder: Path, name: str | None = None) -> str:
     episodes = read_episodes(folder)
     if episodes is not None:
         check_against_episodes(summary, episodes)
-    stats = rows_from_json(summary["rows"])
+    stats = rows_from_json(summary["rows"], _fresh(summary, episodes) if episodes is not None else None)
     prov = _provenance(folder)
     name = name or folder.as_posix()
+    link = name.removeprefix("docs/")  # images are linked from docs/results.md
     lines = [f"`{summary['command']}`", ""]
     if prov:
         when = (
@@ -149,13 +163,13 @@ def report_markdown(folder: Path, name: str | None = None) -> str:
     lines += [table1(stats, label), "", detail_table(stats, label)]
     paired = paired_from_json(summary.get("paired") or [])
     if paired:
-        lines += ["", paired_table(paired), "", f"![paired differences]({name}/paired.png)"]
+        lines += ["", paired_table(paired), "", f"![paired differences]({link}/paired.png)"]
     if episodes is not None and any(e.get("counterfactual") for e in episodes):
         from sct_core.evaluation.counterfactual import counterfactual_stats, counterfactual_table
 
         lines += ["", counterfactual_table(counterfactual_stats(episodes))]
     if sweep:
-        lines += ["", f"![sweep]({name}/sweep.png)"]
+        lines += ["", f"![sweep]({link}/sweep.png)"]
     return "\n".join(lines) + "\n"
 
 
@@ -194,6 +208,49 @@ def replace_block(doc: str, name: str, body: str) -> str:
     return pattern.sub(lambda m: m[1] + body + m[2], doc, count=1)
 
 
+def collect_run(out: Path, folder: Path, commit: str, machine: str = "", extra: dict | None = None) -> None:
+    """Copy what a finished `vla-sct eval` folder `out` holds into the result folder `folder`:
+    summary.json, run.json, episodes.jsonl.gz (the last line per episode, warm-up and the
+    random-stop pass included), traces (traces.parquet, random-stop/ as traces-random-stop.parquet)
+    and provenance.json (`commit`, start = run.json's time, end = summary.json's, `machine`)."""
+    import datetime
+    import shutil
+
+    from sct_core.evaluation.controls import RANDOM_STOP_DIR
+    from sct_core.evaluation.results import ResultsStore
+    from sct_core.evaluation.rounds import latest_per_episode
+
+    out, folder = Path(out), Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = latest_per_episode(ResultsStore(out).read_episodes())
+    if (out / RANDOM_STOP_DIR / "episodes.jsonl").exists():
+        lines += latest_per_episode(ResultsStore(out / RANDOM_STOP_DIR).read_episodes())
+    with gzip.open(folder / EPISODES, "wt") as f:
+        f.writelines(json.dumps(e, sort_keys=True) + "\n" for e in lines)
+    for src, dst in (
+        ("summary.json", "summary.json"),
+        ("run.json", "run.json"),
+        ("traces.parquet", "traces.parquet"),
+        (f"{RANDOM_STOP_DIR}/traces.parquet", f"traces-{RANDOM_STOP_DIR}.parquet"),
+    ):
+        if (out / src).exists():
+            shutil.copyfile(out / src, folder / dst)
+
+    def stamp(path: Path) -> datetime.datetime:
+        return datetime.datetime.fromtimestamp(path.stat().st_mtime, datetime.timezone.utc)
+
+    start, end = stamp(out / "run.json"), stamp(out / "summary.json")
+    prov = {
+        "commit": commit,
+        "started": start.strftime("%Y-%m-%d %H:%M"),
+        "ended": end.strftime("%H:%M"),
+        "wall_min": round((end - start).total_seconds() / 60, 1),
+        "machine": machine,
+        **(extra or {}),
+    }
+    atomic_write_text(folder / PROVENANCE, json.dumps(prov, indent=2, sort_keys=True) + "\n")
+
+
 @dataclass(frozen=True)
 class ReportConfig:
     """Regenerate a committed result's tables and PNGs from its summary.json and episodes."""
@@ -202,11 +259,21 @@ class ReportConfig:
     """Result folder (e.g. docs/results/tinyvla-spatial-first-success)."""
     doc: Path | None = None
     """Also rewrite this folder's `<!-- report: ... -->` block in that Markdown file."""
+    from_run: Path | None = None
+    """First copy a finished eval output folder's files into FOLDER (see `collect_run`)."""
+    commit: str = ""
+    """With --from-run: the commit the run ran at (provenance.json)."""
+    machine: str = ""
+    """With --from-run: where it ran (provenance.json)."""
 
 
 def main(argv: list[str], prog: str = "vla-sct report") -> int:
     cfg = tyro.cli(ReportConfig, args=argv, prog=prog)
     try:
+        if cfg.from_run is not None:
+            if not cfg.commit:
+                raise ValueError("--from-run needs --commit (the commit the run ran at)")
+            collect_run(cfg.from_run, cfg.folder, cfg.commit, cfg.machine)
         text = write_report(cfg.folder, cfg.folder.as_posix())
         if cfg.doc is not None:
             atomic_write_text(cfg.doc, replace_block(cfg.doc.read_text(), cfg.folder.as_posix(), text))

@@ -14,20 +14,32 @@ from app.panels import Controls, EpisodePanel, KnobsPanel, MemoryPanel, Recordin
 from app.plots import PlotsView
 from sct_core.config import SCTConfig
 
-# Keys pressed on a panel control stay in the panel: viser's camera listens for arrow keys (orbit)
-# and WASDQE on `document` and skips only <input>/<textarea>/<select>, so a focused Mantine slider
-# (a <div role="slider">) also turned the 3-D view. A bubbling listener on <body> runs after React
-# (which handles events at its root, inside <body>) and before `document`; it stops keys whose
-# target is inside the control panel. viser has no API for page scripts; an <img> whose load fails
-# runs its onerror handler when the HTML is inserted, once per page (guarded).
-_GUARD_JS = (
-    "if(!window.__vlaSctKeys){window.__vlaSctKeys=1;"
+# A page script (viser has no API for one: an <img> whose load fails runs its onerror handler when
+# the HTML is inserted; guarded to run once per page). Two jobs:
+# 1. Keys pressed on a panel control stay in the panel: viser's camera listens for arrow keys
+#    (orbit) and WASDQE on `document` and skips only <input>/<textarea>/<select>, so a focused
+#    Mantine slider (a <div role="slider">) also turned the 3-D view. A bubbling listener on
+#    <body> runs after React (which handles events at its root, inside <body>) and before
+#    `document`, and stops keys whose target is a panel control.
+# 2. No 3-D frames while a slider has focus: under software WebGL a frame holds the page's main
+#    thread for a long time and each scene update asks for 250 ms of them, so a key press waited
+#    ~0.7-0.9 s for the frame in progress (docs/app.md, "Latency"). While a slider is focused,
+#    animation-frame callbacks (three.js's render loop) are held back and run once focus leaves;
+#    the gauges and the camera image, plain HTML, keep updating.
+_PAGE_JS = (
+    "if(!window.__vlaSct){window.__vlaSct=1;"
     "var f=function(e){var t=e.target;"
     "if(t&&t.closest&&t.closest('[role=slider],[role=tab],[role=combobox],button,input,select,textarea'))"
     "e.stopPropagation();};"
-    "document.body.addEventListener('keydown',f);document.body.addEventListener('keyup',f);}"
+    "document.body.addEventListener('keydown',f);document.body.addEventListener('keyup',f);"
+    "var raf=window.requestAnimationFrame.bind(window),held=[];"
+    "var busy=function(){var a=document.activeElement;return !!(a&&a.getAttribute&&"
+    "a.getAttribute('role')==='slider');};"
+    "window.requestAnimationFrame=function(cb){if(busy()){held.push(cb);return 0;}return raf(cb);};"
+    "document.addEventListener('focusout',function(){setTimeout(function(){if(!busy()){"
+    "var h=held;held=[];h.forEach(function(cb){raf(cb);});}},0);});}"
 )
-KEY_GUARD_HTML = f'<img src="data:," alt="" style="display:none" onerror="{_GUARD_JS}">'
+PAGE_SCRIPT_HTML = f'<img src="data:," alt="" style="display:none" onerror="{_PAGE_JS}">'
 
 
 @dataclass
@@ -51,7 +63,7 @@ def build_page(
 ) -> Page:
     gui = server.gui
     gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
-    gui.add_html(KEY_GUARD_HTML)
+    gui.add_html(PAGE_SCRIPT_HTML)
     title = gui.add_markdown("**vla-sct**: starting…")
     state = gui.add_html(" ")
     gauges = GaugesView(server)

@@ -24,10 +24,13 @@ from pathlib import Path
 # This file is benchmarks/app.py: keep its folder off sys.path so `app` is the package, not us.
 sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from app.headless import open_page  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the headless client
+from headless import open_page  # noqa: E402
+
 from app.main import AppConfig, serve  # noqa: E402
 from app.session import Session  # noqa: E402
 from sct_core.config import TUNABLES  # noqa: E402
+from sct_core.stack import RunSpec  # noqa: E402
 
 # The page notes when a key reaches it (capture phase: before the slider's own handler).
 KEYDOWN_CLOCK = "document.addEventListener('keydown', () => { window.__keydown = Date.now(); }, true)"
@@ -96,7 +99,8 @@ def slider_latency(session: Session, page, repeats: int, scene_hz: float) -> dic
     and the start of Playwright's press() (what a user feels: it includes the wait for a busy
     renderer to take the key at all)."""
     session.view.set_scene_hz(scene_hz)
-    slider = page.get_by_role("slider").nth(list(TUNABLES).index("quality_threshold"))
+    # sliders in page order: the timeline, then the knobs tab's
+    slider = page.get_by_role("slider").nth(1 + list(TUNABLES).index("quality_threshold"))
     slider.focus()
     session.set_speed(20)
     rng = random.Random(0)
@@ -135,9 +139,8 @@ def main() -> None:
     args = parser.parse_args()
     default_hz = AppConfig.scene_hz
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = AppConfig(
-            port=0, memory=Path(tmp) / "memory.npz", record_dir=Path(tmp) / "rec", warmup_episodes=2
-        )
+        run = RunSpec(memory=Path(tmp) / "memory.npz", record_dir=Path(tmp) / "rec", warmup_episodes=2)
+        cfg = AppConfig(run=run, port=0)
         with serve(cfg) as (session, url):
             session.warm_up()
             rows = []

@@ -324,6 +324,8 @@ def test_a_signal_stops_the_workers_and_the_run_resumes(tmp_path, signum, backen
     workers |= _children(proc.pid)
     assert len(workers) >= 2
     proc.send_signal(signum)
+    time.sleep(0.3)
+    proc.send_signal(signum)  # an impatient second Ctrl+C while the workers are stopped
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signum and "Traceback" not in err, err
     saved = len(_latest(out))

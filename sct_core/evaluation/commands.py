@@ -41,7 +41,7 @@ from sct_core.evaluation.rounds import (
     make_backend,
     stack_for,
 )
-from sct_core.evaluation.stopping import FailFast, Interrupted, RunAborted, on_signals
+from sct_core.evaluation.stopping import FailFast, Interrupted, RunAborted, on_signals, signals_ignored
 from sct_core.evaluation.tables import aggregate, detail_table, stats_to_json, table1
 from sct_core.evaluation.traces import TRACE_PARTS, TRACES_FILE, merge_traces
 from sct_core.features import features_for
@@ -317,8 +317,9 @@ def run_rows(
                 run = RowRun(name, jobs, store, cfg.round_size, cfg.frozen_memory, extra, keep)
                 last = run.run(_copy(memory), backend, progress(name))
     except BaseException as exc:
-        bar.close()
-        backend.close(kill=True)
+        with signals_ignored():  # a second Ctrl+C must not interrupt stopping the workers
+            bar.close()
+            backend.close(kill=True)
         if isinstance(exc, Interrupted):
             ids = {(j.row, j.episode_id) for j in [*warm, *(j for _, js, _ in row_jobs for j in js)]}
             kept = [e for e in latest_per_episode(store.read_episodes()) if e["outcome"] != "error"]

@@ -31,8 +31,8 @@ _DEFERRED = [0]  # > 0 inside `signals_deferred`
 @contextlib.contextmanager
 def on_signals() -> Iterator[None]:
     """Within the block, SIGTERM and SIGINT raise `Interrupted` in the main thread once (at the
-    next `check_signals` inside `signals_deferred`); later signals are ignored while the run
-    shuts its workers down. The old handlers come back on exit."""
+    next `check_signals` inside `signals_deferred`). Later signals are ignored, also after the
+    block, while the process stops; without a signal the old handlers come back on exit."""
 
     def handler(signum, _frame):
         if not _SIGNALS:
@@ -45,8 +45,8 @@ def on_signals() -> Iterator[None]:
     try:
         yield
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+        for s, h in old.items():  # once interrupted, the process is stopping: ignore the rest
+            signal.signal(s, signal.SIG_IGN if _SIGNALS else h)
 
 
 @contextlib.contextmanager
@@ -58,6 +58,17 @@ def signals_deferred() -> Iterator[None]:
         yield
     finally:
         _DEFERRED[0] -= 1
+
+
+@contextlib.contextmanager
+def signals_ignored() -> Iterator[None]:
+    """SIGTERM and SIGINT are ignored inside (a run stopping its workers after the first one)."""
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def check_signals() -> None:

@@ -118,7 +118,7 @@ def slider_latency(session: Session, page, repeats: int, scene_hz: float) -> dic
         out["effect"].append(arrival.effect_at - keydown)
     # Our side alone: the slider's server-side callback (what a websocket update triggers) to the
     # first StepRecord with the new value, same playing episode.
-    handle = session.page.knobs.sliders["quality_threshold"]
+    handle = session.view.page.knobs.sliders["quality_threshold"]
     for k in range(repeats):
         keep_playing(session, rng)
         arrival = Arrival(session, session.config.quality_threshold)

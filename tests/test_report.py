@@ -121,3 +121,25 @@ def test_doc_blocks_are_found_and_replaced(tmp_path):
     md.write_text(f"# r\n<!-- report: {folder.as_posix()} -->\n<!-- /report -->\n")
     assert main([str(folder), "--doc", str(md)]) == 0
     assert doc_blocks(md.read_text()) == [(folder.as_posix(), report_markdown(folder, folder.as_posix()))]
+
+
+def test_an_interrupted_run_reports_only_its_finished_rows(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    episodes = _episodes()
+    kept = [e for e in episodes if e["row"] != "all"] + [e for e in episodes if e["row"] == "all"][:3]
+    (out / "run.json").write_text(json.dumps({"rows": [["none", {}, {}], ["ab", {}, {}], ["all", {}, {}]]}))
+    (out / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in kept))
+    folder = tmp_path / "result"
+    assert (
+        main(
+            [str(folder), "--from-run", str(out), "--commit", "abc", "--interrupted-command", "vla-sct eval"]
+        )
+        == 0
+    )
+    summary = json.loads((folder / "summary.json").read_text())
+    assert (summary["rows_completed"], summary["rows_not_completed"]) == (["none", "ab"], ["all"])
+    assert {r["row"] for r in summary["rows"]} == {"none", "ab"}
+    text = report_markdown(folder)
+    assert "Stopped before its end: rows none, ab finished; all did not (left out)." in text
+    assert "VLA-SCT" not in text

@@ -151,6 +151,12 @@ def report_markdown(folder: Path, name: str | None = None) -> str:
     name = name or folder.as_posix()
     link = name.removeprefix("docs/")  # images are linked from docs/results.md
     lines = [f"`{summary['command']}`", ""]
+    if summary.get("interrupted"):
+        lines += [
+            f"Stopped before its end: rows {', '.join(summary['rows_completed'])} finished; "
+            f"{', '.join(summary['rows_not_completed']) or 'none'} did not (left out).",
+            "",
+        ]
     if prov:
         when = (
             f", {prov['started']} to {prov['ended']} UTC ({prov['wall_min']:.0f} min)"
@@ -208,13 +214,51 @@ def replace_block(doc: str, name: str, body: str) -> str:
     return pattern.sub(lambda m: m[1] + body + m[2], doc, count=1)
 
 
-def collect_run(out: Path, folder: Path, commit: str, machine: str = "", extra: dict | None = None) -> None:
+def summarize_interrupted(out: Path, command: str) -> dict:
+    """summary.json for an eval folder whose run was stopped before its end: the rows all of whose
+    episodes finished (as many as the most complete row's), aggregated and paired as eval does, the
+    others named under "rows_not_completed"."""
+    from collections import Counter
+
+    from sct_core.evaluation.paired import paired_stats, paired_to_json
+    from sct_core.evaluation.results import ResultsStore
+    from sct_core.evaluation.rounds import latest_per_episode
+    from sct_core.evaluation.tables import stats_to_json
+
+    names = [row[0] for row in json.loads((Path(out) / "run.json").read_text())["rows"]]
+    lines = [e for e in latest_per_episode(ResultsStore(out).read_episodes()) if e["row"] in names]
+    counts = Counter(e["row"] for e in lines)
+    full = max(counts.values(), default=0)
+    done = [n for n in names if full and counts.get(n) == full]
+    episodes = [e for e in lines if e["row"] in done]
+    return {
+        "command": command,
+        "interrupted": True,
+        "rows_completed": done,
+        "rows_not_completed": [n for n in names if n not in done],
+        "episodes": len(episodes),
+        "rows": stats_to_json(aggregate(episodes, baseline="none" if "none" in done else None)),
+        "paired": paired_to_json(paired_stats(episodes)),
+    }
+
+
+def collect_run(
+    out: Path,
+    folder: Path,
+    commit: str,
+    machine: str = "",
+    extra: dict | None = None,
+    interrupted_command: str = "",
+) -> None:
     """Copy what a finished `vla-sct eval` folder `out` holds into the result folder `folder`:
     summary.json, run.json, episodes.jsonl.gz (the last line per episode, warm-up and the
     random-stop pass included), traces (traces.parquet, random-stop/ as traces-random-stop.parquet)
-    and provenance.json (`commit`, start = run.json's time, end = summary.json's, `machine`)."""
+    and provenance.json (`commit`, start = run.json's time, end = summary.json's, `machine`). A run
+    stopped before its end (`interrupted_command`: the command it ran) gets `summarize_interrupted`'s
+    summary, its end the last episode's time and its traces the per-episode parts folded together."""
     import datetime
     import shutil
+    import tempfile
 
     from sct_core.evaluation.controls import RANDOM_STOP_DIR
     from sct_core.evaluation.results import ResultsStore
@@ -227,6 +271,16 @@ def collect_run(out: Path, folder: Path, commit: str, machine: str = "", extra: 
         lines += latest_per_episode(ResultsStore(out / RANDOM_STOP_DIR).read_episodes())
     with gzip.open(folder / EPISODES, "wt") as f:
         f.writelines(json.dumps(e, sort_keys=True) + "\n" for e in lines)
+    if interrupted_command:
+        from sct_core.evaluation.traces import TRACE_PARTS, merge_traces
+
+        summary = summarize_interrupted(out, interrupted_command)
+        atomic_write_text(folder / SUMMARY, json.dumps(summary, indent=2, sort_keys=True))
+        parts = out / TRACE_PARTS
+        with tempfile.TemporaryDirectory() as tmp:  # merge_traces removes the parts it folds
+            if parts.is_dir():
+                shutil.copytree(parts, Path(tmp) / TRACE_PARTS)
+                merge_traces(Path(tmp) / TRACE_PARTS, folder / "traces.parquet")
     for src, dst in (
         ("summary.json", "summary.json"),
         ("run.json", "run.json"),
@@ -239,7 +293,8 @@ def collect_run(out: Path, folder: Path, commit: str, machine: str = "", extra: 
     def stamp(path: Path) -> datetime.datetime:
         return datetime.datetime.fromtimestamp(path.stat().st_mtime, datetime.timezone.utc)
 
-    start, end = stamp(out / "run.json"), stamp(out / "summary.json")
+    start = stamp(out / "run.json")
+    end = stamp(out / ("episodes.jsonl" if interrupted_command else "summary.json"))
     prov = {
         "commit": commit,
         "started": start.strftime("%Y-%m-%d %H:%M"),
@@ -265,6 +320,9 @@ class ReportConfig:
     """With --from-run: the commit the run ran at (provenance.json)."""
     machine: str = ""
     """With --from-run: where it ran (provenance.json)."""
+    interrupted_command: str = ""
+    """With --from-run, for a run stopped before its end: the command it ran (the summary then
+    holds the rows that finished, see `summarize_interrupted`)."""
 
 
 def main(argv: list[str], prog: str = "vla-sct report") -> int:
@@ -273,7 +331,7 @@ def main(argv: list[str], prog: str = "vla-sct report") -> int:
         if cfg.from_run is not None:
             if not cfg.commit:
                 raise ValueError("--from-run needs --commit (the commit the run ran at)")
-            collect_run(cfg.from_run, cfg.folder, cfg.commit, cfg.machine)
+            collect_run(cfg.from_run, cfg.folder, cfg.commit, cfg.machine, None, cfg.interrupted_command)
         text = write_report(cfg.folder, cfg.folder.as_posix())
         if cfg.doc is not None:
             atomic_write_text(cfg.doc, replace_block(cfg.doc.read_text(), cfg.folder.as_posix(), text))

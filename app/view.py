@@ -20,6 +20,7 @@ from app.gauges import Thresholds
 from app.history import History
 from app.images import not_checked
 from app.layout import Page
+from app.panels import wrap_path
 from app.scene import KEPT_COLOURS, SceneView
 from sct_core.config import SCTConfig
 from sct_core.envs.base import TaskSpec
@@ -101,7 +102,7 @@ def memory_summary(memory: ExperienceMemory, key: str, path: Path) -> str:
     note = "" if images else " — empty: press **Warm up**"
     return (
         f"**Memory** for `{key}`: {steps} success steps, {images} success images{note}  \n"
-        f"{len(memory.tasks())} task(s) in {path}"
+        f"{len(memory.tasks())} task(s) in {wrap_path(str(path))}"
     )
 
 

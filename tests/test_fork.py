@@ -83,6 +83,7 @@ def test_fork_with_the_same_settings_continues_step_for_step(embedded):
     stack, parent, snaps = embedded
     gate = next(r.step for r in parent.records if r.gate_open)
     for k in (0, gate, len(parent.records) - 1):
+        stack.env.reset(5, 7)  # another task's layout in between (fixed objects move in the model)
         child = finish(parent.fork(snaps[k]))
         assert child.records[k].step == k and child.fork_step == k
         assert child.parent_episode_id == parent.episode_id != child.episode_id
@@ -212,6 +213,9 @@ def test_libero_fork_continues_step_for_step_and_differs_with_modules_off():
         same = finish(parent.fork(snaps[gate]))
         assert same_steps(parent.records, same.records)
         assert same.result.outcome == parent.result.outcome and same.result.steps == parent.result.steps
+        stack.env.reset(1, 0)  # another task: another robosuite env; the fork rebuilds task 0's
+        again = finish(parent.fork(snaps[gate + 5]))
+        assert same_steps(parent.records, again.records)
         off = finish(parent.fork(snaps[gate], config=with_modules(sct, "none")))
         assert same_steps(parent.records[:gate], off.records[:gate])
         assert first_difference(parent.records, off.records) == gate

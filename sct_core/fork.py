@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 from sct_core.config import SCTConfig, modules_name
 from sct_core.controller import SCTController
 from sct_core.envs.base import Observation, SnapshotUnsupported
+from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
 from sct_core.records import StepRecord
 
@@ -129,6 +130,10 @@ def memory_prefix(memory: ExperienceMemory, key: str, steps: int, images: int) -
     return out
 
 
+def _feature_settings(cfg: SCTConfig) -> tuple:
+    return cfg.feature_camera, cfg.feature_size, cfg.feature_grayscale
+
+
 def _get_state(part: object, what: str) -> object:
     get = getattr(part, "get_state", None)
     if not callable(get):
@@ -185,7 +190,10 @@ def fork_episode(
     if memory is not None:
         state["memory"], pinned = memory, None
     cfg = state["pending"] or state["config"]
-    controller = SCTController(state["config"], state["memory"], parent.controller.features, state["spec"])
+    features = parent.controller.features
+    if _feature_settings(state["config"]) != _feature_settings(snapshot.controller_state["config"]):
+        features = features_for(parent.policy, state["config"])  # e.g. another feature camera
+    controller = SCTController(state["config"], state["memory"], features, state["spec"])
     parent._forks += 1
     child = Episode(
         parent.env,

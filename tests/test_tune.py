@@ -308,8 +308,11 @@ def test_tune_command_writes_table_and_plots(trace_run, tmp_path, capsys):
     first = int(np.flatnonzero(np.isfinite(traces.columns["s_max"]))[0])
     assert "| min_steps_before_stop |" in text
     assert (f"first recorded at step {first}" in text) == (first > 0)  # values below it are not evaluable
-    assert main(["--from", src, "--param", "quality_threshold", "--out", str(tmp_path / "q")]) == 2
-    assert "no trajectory quality" in capsys.readouterr().err
+    # module C runs score the path as well (the gate needs A+B): their quality can be tuned too
+    capsys.readouterr()
+    assert main(["--from", src, "--param", "quality_threshold", "--out", str(tmp_path / "q")]) == 0
+    assert "| quality_threshold |" in capsys.readouterr().out
+    assert (tmp_path / "q" / "tune.md").stat().st_size > 0
 
 
 # -- alternative termination scores (study only) -----------------------------------------------

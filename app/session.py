@@ -98,6 +98,7 @@ class Session:
         # (a fork's first steps are its parent's); what "Fork from here" continues
         self.snapshots: list[tuple[Episode, EpisodeSnapshot]] = []
         self.fork_unavailable = ""  # why snapshots cannot be taken ("" when they can)
+        self.bare = False  # the current run is a "Without SCT" branch: its modules stay off
         self.speed = 20.0  # steps per second; 0 = as fast as possible
         self.steps_run = 0
         self._lock = threading.RLock()
@@ -148,6 +149,8 @@ class Session:
             recorder = self.stack.recorder
             observers = (self.view,) + ((recorder,) if recorder is not None else ())
             c = self.choice
+            self.bare = False
+            self.view.show_config(self.config)
             self.episode = self.stack.episode(
                 c.task_id, c.init_state, c.seed, observers=observers, protocol=c.protocol
             )
@@ -226,11 +229,19 @@ class Session:
             self.config = replace_path(self.config, path, value)
             if self.stack is not None:
                 self.stack.controller.update_config(self.config)
+            if self.episode is not None and self.episode.controller is not getattr(
+                self.stack, "controller", None
+            ):
+                self.episode.controller.update_config(self.run_config())  # a fork has its own
             new = get_path(self.config, path)
             if self.view is not None:
                 label = KNOB_LABELS.get(path, path)
-                self.view.show_config(self.config, (label, old, new) if new != old else None)
+                self.view.show_config(self.run_config(), (label, old, new) if new != old else None)
             return self.config
+
+    def run_config(self) -> SCTConfig:
+        """The knobs as the current run uses them: a "Without SCT" branch keeps its modules off."""
+        return with_modules(self.config, "none") if self.bare else self.config
 
     @on_worker
     def fork(self, step: int, bare: bool = False) -> None:
@@ -243,7 +254,9 @@ class Session:
             if not 0 <= step < len(self.snapshots):
                 raise ValueError(f"no snapshot before step {step + 1}: the run has {len(self.snapshots)}")
             owner, snapshot = self.snapshots[step]
-            config = with_modules(self.config, "none") if bare else self.config
+            self.bare = bare
+            config = self.run_config()
+            self.view.show_config(config)
             self.playing = False
             self.view.begin_fork(step, modules_name(config))
             recorder = self.stack.recorder

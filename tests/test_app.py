@@ -660,6 +660,11 @@ def test_fork_from_a_scrubbed_step_continues_the_run_and_keeps_the_parent_beside
     np.testing.assert_allclose(app.view.scene.kept_forks[0].position, path[29], atol=1e-6)
     # without SCT after step 23 (the gate opened at 24): another continuation
     app.fork(23, bare=True)
+    assert "modules none" in page.title.content
+    app.set_param("tau", 0.95)  # a knob reaches the branch's own controller, its modules stay off
+    app.step()
+    assert app.episode.controller.config.tau == 0.95 and not app.episode.controller.config.module_c
+    assert "module C (termination) is off" in page.images.caption.content
     bare = app.run_to_end()
     assert app.episode.controller.config.module_ab is False
     assert not np.array_equal(app.view.history.path()[: len(path)], path[: len(app.view.history.path())])

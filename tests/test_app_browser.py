@@ -24,7 +24,7 @@ from PIL import Image  # noqa: E402
 from playwright.sync_api import expect  # noqa: E402
 
 from app.main import AppConfig, serve  # noqa: E402
-from app.scene import EXECUTED, PERTURBED  # noqa: E402
+from app.scene import EXECUTED, PERTURBED, PREVIOUS  # noqa: E402
 from sct_core.config import TUNABLES  # noqa: E402
 from sct_core.stack import RunSpec  # noqa: E402
 
@@ -138,6 +138,11 @@ def test_page_steps_explains_and_keeps_keys_in_the_panel(app):
             what="the camera to orbit",
         )
         session.set_param("quality_threshold", 0.75)
+        (client,) = session.view.server.get_clients().values()
+        client.camera.position, client.camera.look_at = (
+            tuple(start),
+            tuple(session.view.server.initial_camera.look_at),
+        )
 
         # a self-stopping episode: the stop and its reason in the log, the finished state
         page.get_by_role("tab", name="Episode").click()
@@ -147,10 +152,29 @@ def test_page_steps_explains_and_keeps_keys_in_the_panel(app):
         expect(page.get_by_text("stop issued (S_max", exact=False).first).to_be_visible(timeout=SLOW_MS)
         expect(page.get_by_text("finished: self-stopped", exact=False).first).to_be_visible(timeout=SLOW_MS)
 
-        # scrub back to the gate opening for the screenshot: log, cursor and matched colours
-        session.request_scrub(40)
+        # scrub back and fork without SCT (the buttons in the page): two runs, two outcomes, two paths
+        session.request_scrub(30)
         session.wait_idle()
-        page.set_viewport_size({"width": 1600, "height": 1500})  # tall enough for log and plots
+        expect(page.get_by_text("viewing step 30 of", exact=False).first).to_be_visible(timeout=SLOW_MS)
+        page.get_by_role("button", name="Without SCT from here").first.click()
+        wait_for(lambda: session.episode.fork_step == 30, timeout=120, what="the fork")
+        session.pause()
+        fork = session.run_to_end()
+        expect(page.get_by_text("fork of run", exact=False).first).to_be_visible(timeout=SLOW_MS)
+        runs = session.view.page.previous.content
+        assert f"at step {result.steps + 1}" in runs and f"at step {fork.steps}" in runs  # both outcomes
+        wait_for(
+            lambda: (
+                pixels_near(canvas_pixels(page), PREVIOUS) > 20
+                and pixels_near(canvas_pixels(page), EXECUTED) > 40
+            ),
+            timeout=180,
+            what="the parent's purple path beside the fork's blue one",
+        )
+        page.set_viewport_size({"width": 1600, "height": 1800})  # tall enough for log and plots
+        page.evaluate(
+            "document.querySelectorAll('*').forEach(e => { if (e.scrollTop > 0) e.scrollTop = 0; })"
+        )
         page.get_by_text("Scores and thresholds").wait_for(timeout=SLOW_MS)
         target = os.environ.get("VLA_SCT_SCREENSHOT")
         path = Path(target) if target else Path(session.memory_path).parent / "app.png"

@@ -5,6 +5,8 @@ not, forks are recorded with their parent and fork step, and what cannot snapsho
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -147,6 +149,23 @@ def test_forks_are_recorded_with_their_parent_and_fork_step(embedded, tmp_path):
     prop = fork_property(files[1])
     assert prop == {"parent_episode_id": root.episode_id, "parent_recording": files[0].name, "fork_step": k}
     assert fork_property(files[0]) is None
+    # replay finds the fork beside its parent: listed by --summary, opened by --with-forks
+    cli = [sys.executable, "-m", "sct_core.cli", "replay"]
+    out = subprocess.run([*cli, str(files[0]), "--summary"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "forks         1" in out.stdout
+    assert (
+        f"fork at step {k}: modules none, {fork.result.outcome} after {fork.result.steps} steps" in out.stdout
+    )
+    out = subprocess.run(
+        [*cli, str(files[0]), "--with-forks", "--dry-run"], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-2:] == [str(files[0]), str(files[1])]
+    fork_summary = subprocess.run(
+        [*cli, str(files[1]), "--summary"], capture_output=True, text=True, timeout=120
+    )
+    assert f"fork of       {root.episode_id} at step {k}" in fork_summary.stdout
 
 
 def fork_property(path) -> dict | None:

@@ -2,6 +2,7 @@
 the Rerun viewer that ships with rerun-sdk (native, or `--web`: its web viewer served on
 127.0.0.1, URL printed), print what the file holds (metadata, outcome, key events) without a
 viewer, check the file and print the viewer command, or export the agentview camera as an MP4.
+`--with-forks` opens the episode with every fork recorded beside it (the summary lists them).
 A truncated file says where it ends ("truncated after step N, outcome unknown"); a file that is
 no recording gets one line and exit status 1. Without a display (no DISPLAY / WAYLAND_DISPLAY on
 Linux) the native viewer cannot open a window: replay says so and offers `--web`."""
@@ -43,6 +44,9 @@ class ReplayConfig:
     """camera to export with --video"""
     fps: float = 20.0
     """frames per second of the --video file (the embedded benchmark and LIBERO step at 20 Hz)"""
+    with_forks: bool = False
+    """also open every fork of this episode found beside the file (and their forks), aligned on
+    the step timeline (a fork's steps continue from its fork step)"""
 
     def __post_init__(self) -> None:
         path = Path(self.file)
@@ -58,19 +62,20 @@ class ReplayConfig:
             raise ValueError(f"--fps must be > 0, got {self.fps}")
 
 
-def viewer_command(path: Path) -> list[str]:
+def viewer_command(path: Path, *more: Path) -> list[str]:
     """The viewer that ships with rerun-sdk: the `rerun` script next to this Python, else
     `python -m rerun`. Its gRPC server (for SDKs that stream to it) is bound to 127.0.0.1,
-    not to every interface as by default."""
+    not to every interface as by default. `more`: further files opened beside `path`."""
     script = Path(sys.executable).with_name("rerun")
     launcher = [str(script)] if script.is_file() else [sys.executable, "-m", "rerun"]
-    return [*launcher, "--bind", "127.0.0.1", str(path)]
+    return [*launcher, "--bind", "127.0.0.1", str(path), *map(str, more)]
 
 
-def web_viewer_command(path: Path, port: int) -> tuple[list[str], str]:
+def web_viewer_command(path: Path, port: int, *more: Path) -> tuple[list[str], str]:
     """Rerun's web viewer on 127.0.0.1:`port` (its data on `port` + 1), and the URL to open."""
-    cmd = viewer_command(path)
-    cmd[-1:-1] = ["--web-viewer", "--web-viewer-port", str(port), "--port", str(port + 1)]
+    cmd = viewer_command(path, *more)
+    at = cmd.index(str(path))
+    cmd[at:at] = ["--web-viewer", "--web-viewer-port", str(port), "--port", str(port + 1)]
     url = f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port + 1}%2Fproxy"
     return cmd, url
 
@@ -116,6 +121,45 @@ def _camera(rec: Recording, name: str) -> str:
     return f"{name} (JPEG)" if entity in rec.images else f"{name} (no frames)"
 
 
+def find_forks(rec: Recording) -> list[Recording]:
+    """The forks of `rec` recorded beside it, and their forks, in fork-step order. The recorder
+    names files `<time>_<suite>_t<task>_i<state>_<id>.rrd` and forks keep the episode's suite,
+    task and state, so only those files are read; a fork's meta names its parent's episode id
+    (= the parent's recording id)."""
+    parts = rec.path.name.split("_")
+    pattern = f"*_{'_'.join(parts[1:4])}_*.rrd" if len(parts) >= 5 else "*.rrd"
+    candidates = []
+    for path in sorted(rec.path.parent.glob(pattern)):
+        if path.resolve() == rec.path.resolve():
+            continue
+        try:
+            other = read_recording(path)
+        except (RecordingError, OSError):
+            continue  # not a recording (or unreadable): not a fork of this one
+        if (other.meta or {}).get("parent_episode_id"):
+            candidates.append(other)
+    forks, parents = [], {rec.recording_id}
+    while True:
+        found = [c for c in candidates if c.meta["parent_episode_id"] in parents and c not in forks]
+        if not found:
+            break
+        forks += found
+        parents |= {c.recording_id for c in found}
+    return sorted(forks, key=lambda c: (c.meta.get("fork_step") or 0, str(c.path)))
+
+
+def fork_lines(forks: list[Recording]) -> list[str]:
+    lines = [f"  forks         {len(forks)}"]
+    for f in forks:
+        out = f.outcome
+        result = "outcome unknown" if out is None else f"{out['outcome']} after {out['steps']} steps"
+        lines.append(
+            f"    fork at step {f.meta.get('fork_step')}: modules {f.meta.get('modules')}, {result}"
+            f" ({f.path.name})"
+        )
+    return lines
+
+
 def summarize(rec: Recording) -> str:
     """Human-readable summary of one recording."""
     lines = [f"recording {rec.path}", f"  recording id  {rec.recording_id}"]
@@ -156,8 +200,13 @@ def summarize(rec: Recording) -> str:
             f" (threshold {last['scores/quality/threshold']}),"
             f" termination best {last['termination/score/best_score']} (tau {last['termination/score/tau']})"
         )
+    if meta.get("parent_episode_id"):
+        lines.append(f"  fork of       {meta['parent_episode_id']} at step {meta.get('fork_step')}")
     lines.append(f"  events        {len(rec.events)}")
     lines += [f"    step {e.step:>4}  {e.level:<5}  {e.text}" for e in rec.events]
+    forks = find_forks(rec)
+    if forks:
+        lines += fork_lines(forks)
     return "\n".join(lines)
 
 
@@ -170,7 +219,7 @@ def check(rec: Recording) -> str:
 
 def main(argv: list[str], prog: str) -> int:
     cfg = tyro.cli(ReplayConfig, args=argv, prog=prog)  # a missing or non-.rrd FILE exits 2
-    if cfg.summary or cfg.dry_run or cfg.video is not None:
+    if cfg.summary or cfg.dry_run or cfg.video is not None or cfg.with_forks:
         try:
             rec = read_recording(cfg.file)
         except RecordingError as exc:
@@ -187,11 +236,14 @@ def main(argv: list[str], prog: str) -> int:
             return 1
         print(f"wrote {cfg.video}: {n} frames of {cfg.camera} at {cfg.fps:g} fps")
         return 0
+    more = [f.path for f in find_forks(rec)] if cfg.with_forks else []
+    if cfg.with_forks:
+        print(f"opening {cfg.file} with {len(more)} fork(s)", file=sys.stderr)
     if cfg.web:
-        cmd, url = web_viewer_command(Path(cfg.file), cfg.web_port)
+        cmd, url = web_viewer_command(Path(cfg.file), cfg.web_port, *more)
         print(f"Rerun web viewer: open {url}  (Ctrl+C to stop)", flush=True)
     else:
-        cmd = viewer_command(Path(cfg.file))
+        cmd = viewer_command(Path(cfg.file), *more)
     if cfg.dry_run:
         print(check(rec), file=sys.stderr)
         print(" ".join(cmd))

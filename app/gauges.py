@@ -14,7 +14,7 @@ import viser
 
 from sct_core.records import StepRecord
 
-GOOD, BAD, NEUTRAL = "#2ca02c", "#d62728", "#1f77b4"
+GOOD, BAD, NEUTRAL = "#2ca02c", "#d62728", "#8c9db5"  # neutral: not compared with anything
 
 
 @dataclass(frozen=True)

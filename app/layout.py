@@ -5,9 +5,11 @@ time series."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import viser
 
+from app.from_eval import EvaluatedPanel
 from app.gauges import GaugesView
 from app.images import ImagesView
 from app.panels import Controls, EpisodePanel, KnobsPanel, MemoryPanel, RecordingPanel, TimelinePanel
@@ -56,10 +58,17 @@ class Page:
     memory: MemoryPanel
     recording: RecordingPanel
     plots: PlotsView
+    would_stop: viser.GuiMarkdownHandle  # where the current tau / min steps would have stopped the run
+    evaluated: EvaluatedPanel | None = None  # `--from DIR`: the eval folder's episodes
 
 
 def build_page(
-    server: viser.ViserServer, controls: Controls, cfg: SCTConfig, suites: tuple[str, ...], suite: str
+    server: viser.ViserServer,
+    controls: Controls,
+    cfg: SCTConfig,
+    suites: tuple[str, ...],
+    suite: str,
+    from_dir: Path | None = None,
 ) -> Page:
     gui = server.gui
     gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
@@ -72,7 +81,12 @@ def build_page(
     previous = gui.add_markdown(" ")
     with gui.add_folder("Timeline and events", expand_by_default=True):
         timeline = TimelinePanel(server, controls)
+        would_stop = gui.add_markdown(" ")
     tabs = gui.add_tab_group()
+    evaluated = None
+    if from_dir is not None:
+        with tabs.add_tab("Evaluated episodes", viser.Icon.LIST):
+            evaluated = EvaluatedPanel(server, controls, from_dir)
     with tabs.add_tab("Episode", viser.Icon.PLAYER_PLAY):
         episode = EpisodePanel(server, controls, suites, suite)
     with tabs.add_tab("SCT knobs", viser.Icon.ADJUSTMENTS):
@@ -83,5 +97,18 @@ def build_page(
     with gui.add_folder("Time series", expand_by_default=True):
         plots = PlotsView(server)
     return Page(
-        title, state, gauges, images, outcome, previous, timeline, episode, knobs, memory, recording, plots
+        title,
+        state,
+        gauges,
+        images,
+        outcome,
+        previous,
+        timeline,
+        episode,
+        knobs,
+        memory,
+        recording,
+        plots,
+        would_stop,
+        evaluated,
     )

@@ -9,11 +9,13 @@ import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Annotated
 
 import tyro
 import viser
 
+from app.from_eval import check_folder, eval_settings
 from app.layout import build_page
 from app.session import EpisodeChoice, Session, SessionOptions
 from app.view import SCENE_HZ, AppView
@@ -61,6 +63,9 @@ class AppConfig:
     memory_reset: bool = False
     """Start with an empty memory: the memory file is renamed aside (to FILE.reset-<time>), never
     overwritten. Without it, an unreadable or incompatible memory file stops the app."""
+    from_dir: Annotated[Path | None, tyro.conf.arg(name="from")] = None
+    """A `vla-sct eval` output folder: list its episodes and re-simulate any of them live (the
+    folder's env, policy, image size and step cap replace those flags)."""
 
     def __post_init__(self) -> None:
         self.run.single("the app")
@@ -77,14 +82,21 @@ class AppConfig:
 
 
 def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
-    """Build page, view and session on `server` and open the first episode (paused)."""
+    """Build page, view and session on `server` and open the first episode (paused); with
+    `--from`, the folder's first evaluated episode, re-simulated."""
+    if cfg.from_dir is not None:
+        check_folder(cfg.from_dir)
+        cfg = cfg.replace(**eval_settings(cfg.from_dir))
     run = cfg.run
     choice = EpisodeChoice(run.suite, cfg.task, cfg.init_state, cfg.seed, run.protocol)
     sct = run.controller_config()
     session = Session(SessionOptions(run, cfg.learn_online), choice, sct)
-    page = build_page(server, session, sct, suites_for(run.env), run.suite)
+    page = build_page(server, session, sct, suites_for(run.env), run.suite, cfg.from_dir)
     session.attach(AppView(server, page, cfg.scene_hz))
     session.open()
+    if cfg.from_dir is not None:
+        first = page.evaluated.episodes[0]
+        session.open_evaluated(cfg.from_dir, first["episode_id"], first["row"])
     return session
 
 
@@ -158,6 +170,9 @@ def started(cfg: AppConfig, session: Session, unreachable: str | None, prog: str
 def main(argv: list[str], prog: str) -> int:
     try:
         cfg = tyro.cli(AppConfig, args=argv, prog=prog)
+        if cfg.from_dir is not None:  # checked here, not in AppConfig: tyro would box the message
+            check_folder(cfg.from_dir)
+            cfg = cfg.replace(**eval_settings(cfg.from_dir))
         unreachable = check_start(cfg, prog)
     except ValueError as exc:  # a bad flag value or set-up: one line, before the server starts
         print(f"{prog}: {exc}", file=sys.stderr)

@@ -180,9 +180,21 @@ class KnobsPanel:
         for path, slider in self.sliders.items():
             slider.on_update(lambda _, p=path, s=slider: self._set(p, s.value))
         self._controls = controls
+        self._muted = False  # True while `show_values` writes the widgets
 
     def _set(self, path: str, value: object) -> None:
-        self._controls.set_param(path, value)
+        if not self._muted:
+            self._controls.set_param(path, value)
+
+    def show_values(self, cfg: SCTConfig) -> None:
+        """Set the switches and sliders to `cfg` (an evaluated episode's knobs), not sent back."""
+        self._muted = True
+        try:
+            self.module_ab.value, self.module_c.value = cfg.module_ab, cfg.module_c
+            for path, slider in self.sliders.items():
+                slider.value = min(max(get_path(cfg, path), slider.min), slider.max)
+        finally:
+            self._muted = False
 
     def show_fork_state(self, reason: str) -> None:
         show_fork_state(self.forks, self.fork_note, reason)

@@ -21,6 +21,7 @@ SCORE_STYLE = {
     "tau": ("#d62728", (6.0, 4.0)),
 }
 CURSOR = "#444444"
+WOULD_STOP = "#ff9896"  # where the current tau / min steps would have stopped the run (app/tune_view.py)
 # Legends list the series; no live values (they read "--" until the mouse hovers the chart).
 LEGEND = uplot.Legend(live=False)
 
@@ -66,7 +67,7 @@ class PlotsView:
         score_series = (
             (uplot.Series(label="step"),)
             + tuple(_series(name, color, dash) for name, (color, dash) in SCORE_STYLE.items())
-            + (_series("timeline", CURSOR),)
+            + (_series("timeline", CURSOR), _series("would stop", WOULD_STOP, (2.0, 3.0)))
         )
         self.scores = gui.add_uplot(
             data=plot_data(empty, *(empty,) * (len(score_series) - 1)),
@@ -94,16 +95,19 @@ class PlotsView:
         )
         self._history: History | None = None
         self._cursor: int | None = None
+        self._stop_at: int | None = None
         self.dimension.on_update(
-            lambda _: self._history is not None and self.update(self._history, self._cursor)
+            lambda _: self._history is not None and self.update(self._history, self._cursor, self._stop_at)
         )
 
-    def update(self, history: History, cursor: int | None = None) -> None:
-        """Series over the page's (1-based) steps; `cursor`: a vertical line at that step."""
-        self._history, self._cursor = history, cursor
+    def update(self, history: History, cursor: int | None = None, stop_at: int | None = None) -> None:
+        """Series over the page's (1-based) steps; `cursor`: a vertical line at that step; `stop_at`:
+        a dashed one where the current knobs would have stopped the run (scores only)."""
+        self._history, self._cursor, self._stop_at = history, cursor, stop_at
         steps = np.asarray(history.steps, dtype=np.float64) + 1.0
         series = history.score_series()
         x, ys = with_cursor(steps, tuple(series[name] for name in SCORE_STYLE), cursor, 0.0, 1.0)
+        x, ys = with_cursor(x, ys, stop_at, 0.0, 1.0)
         self.scores.data = plot_data(x, *ys)
         original, final = history.action_series(ACTION_NAMES.index(self.dimension.value))
         x, ys = with_cursor(steps, (original, final), cursor, -1.0, 1.0)

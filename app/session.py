@@ -22,8 +22,18 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from app.from_eval import ReplayCheck
 from app.view import AppView
-from sct_core.config import TUNABLES, SCTConfig, get_path, modules_name, replace_path, with_modules
+from sct_core.config import (
+    TUNABLES,
+    SCTConfig,
+    config_from_dict,
+    get_path,
+    modules_name,
+    replace_path,
+    with_modules,
+)
+from sct_core.evaluation.replay_episode import find_episode, prepare
 from sct_core.fork import EpisodeSnapshot, SnapshotUnsupported
 from sct_core.memory import ExperienceMemory
 from sct_core.records import PROTOCOLS, EpisodeResult, StepRecord
@@ -99,6 +109,9 @@ class Session:
         self.snapshots: list[tuple[Episode, EpisodeSnapshot]] = []
         self.fork_unavailable = ""  # why snapshots cannot be taken ("" when they can)
         self.bare = False  # the current run is a "Without SCT" branch: its modules stay off
+        # (eval folder, episode id, row) of the evaluated episode being re-simulated (`--from`):
+        # Reset and Re-run re-simulate it again, with the current knobs
+        self.replay_of: tuple[Path, str, str] | None = None
         self.speed = 20.0  # steps per second; 0 = as fast as possible
         self.steps_run = 0
         self._lock = threading.RLock()
@@ -151,9 +164,12 @@ class Session:
             c = self.choice
             self.bare = False
             self.view.show_config(self.config)
-            self.episode = self.stack.episode(
-                c.task_id, c.init_state, c.seed, observers=observers, protocol=c.protocol
-            )
+            if self.replay_of is not None:
+                self.episode = self._replayed(observers)
+            else:
+                self.episode = self.stack.episode(
+                    c.task_id, c.init_state, c.seed, observers=observers, protocol=c.protocol
+                )
             self.view.show_choice(self.stack.tasks(), c, self.episode.task.num_init_states)
             self.episode.start()
             self.snapshots = []
@@ -211,7 +227,10 @@ class Session:
             if (suite_changed or new.task_id != self.choice.task_id) and "init_state" not in changes:
                 new = dataclasses.replace(new, init_state=0)
             task_changed = suite_changed or new.task_id != self.choice.task_id
+            if new == self.choice:
+                return  # a widget re-sending its value (e.g. when a page connects) changes nothing
             self.choice = new
+            self.replay_of = None
             self.playing = False
             if suite_changed:
                 self.open()
@@ -221,6 +240,35 @@ class Session:
                 self.start_episode()
             if task_changed and self.options.warmup_episodes > 0 and self.needs_warm_up():
                 self.warm_up()  # as on start: a task without success images gets them first
+
+    @on_worker
+    def open_evaluated(self, folder: Path, episode_id: str, row: str | None = None) -> None:
+        """Re-simulate an evaluated episode of a `vla-sct eval` folder (`--from`) with its recorded
+        knobs, seed and round memory, paused before its first step; the current run stays beside
+        it. At its end the page says whether outcome and steps match the record."""
+        with self._lock:
+            line = find_episode(folder, episode_id, row)
+            self.playing = False
+            self.replay_of = None
+            if line["suite"] != self.choice.suite:
+                self.choice = dataclasses.replace(self.choice, suite=line["suite"])
+                self.open()
+            self.choice = EpisodeChoice(
+                line["suite"], line["task_id"], line["init_state"], line["seed"], line["protocol"]
+            )
+            self.config = config_from_dict(line["config"])
+            self.replay_of = (Path(folder), episode_id, line["row"])
+            self.view.begin_replay(f"{line['row']} #{line['index']}, re-simulated", self.config)
+            self.start_episode()
+
+    def _replayed(self, observers: tuple) -> Episode:
+        """The evaluated episode `replay_of` on this stack, with the current knobs."""
+        checker = ReplayCheck(self.view)
+        folder, episode_id, row = self.replay_of
+        replay = prepare(folder, episode_id, row=row, stack=self.stack, observers=(*observers, checker))
+        replay.episode.controller.update_config(self.config)  # as recorded unless a knob moved
+        checker.replay = replay
+        return replay.episode
 
     def set_param(self, path: str, value: object) -> SCTConfig:
         """Change one SCT knob (dotted config path); the controller uses it from the next step."""
@@ -378,6 +426,10 @@ class Session:
 
     def request_choice(self, **changes) -> None:
         self._submit(lambda: self.choose(**changes))
+
+    def request_open_evaluated(self, folder: Path, episode_id: str, row: str) -> None:
+        self.playing = False
+        self._submit(lambda: self.open_evaluated(folder, episode_id, row))
 
     def request_warm_up(self) -> None:
         self.playing = False

@@ -22,6 +22,7 @@ from app.images import not_checked
 from app.layout import Page
 from app.panels import wrap_path
 from app.scene import KEPT_COLOURS, SceneView
+from app.tune_view import would_stop
 from sct_core.config import SCTConfig
 from sct_core.envs.base import TaskSpec
 from sct_core.memory import ExperienceMemory
@@ -212,7 +213,7 @@ class AppView:
         self._show_title()
         self.page.outcome.content = " "
         self.page.gauges.clear("press Play or Step")
-        self.page.plots.update(self.history)
+        self._update_plots(None)
         self._show_frame_images()
         self.scene.update_bodies(frame.body_xpos, frame.body_xquat)
         fork = meta.fork_step
@@ -261,7 +262,15 @@ class AppView:
                     self._show_log()
         if plots and self._plots_due:
             self._plots_due = False
-            self.page.plots.update(self.history)
+            self._update_plots(None)
+
+    def _update_plots(self, cursor: int | None) -> None:
+        """The time series, with the timeline's `cursor` and where the current knobs would have
+        stopped the run (also written as a line under the timeline)."""
+        stopped = self.result is not None and self.result.self_stopped
+        marker = would_stop(self.records, self.config, stopped)
+        self.page.would_stop.content = marker.text
+        self.page.plots.update(self.history, cursor, marker.step)
 
     def _draw_scene(self, record: StepRecord, history: History) -> None:
         self.scene.update_bodies(record.body_xpos, record.body_xquat)
@@ -323,7 +332,7 @@ class AppView:
         self._show_timeline()
         self._show_log()
         self._show_state()
-        self.page.plots.update(self.history, self.cursor)
+        self._update_plots(self.cursor)
 
     def _show_timeline(self) -> None:
         n = len(self.records)
@@ -361,6 +370,8 @@ class AppView:
         if self.records and self.cursor is None:
             with self.server.atomic():
                 self._draw_gui(self.records[-1], self.history, live=True)
+        if self.records:
+            self._update_plots(self.cursor)  # the "would stop here" marker moves with tau at once
 
     def _show_title(self) -> None:
         meta = self.meta
@@ -436,6 +447,19 @@ class AppView:
             run = KeptRun(self.run_label, History.of(self.records).path(), outcome, fork_point)
             self.kept = [run, *self.kept][: len(KEPT_COLOURS)]
         self.scene.show_kept([(run.path, run.fork_point) for run in self.kept])
+
+    def begin_replay(self, label: str, config: SCTConfig) -> None:
+        """An evaluated episode is re-simulated next (`--from`): keep this run beside it, label it,
+        and set the knob widgets to the episode's recorded knobs."""
+        self._keep_current(None)
+        self._runs += 1
+        self.run_label = f"run {self._runs} ({label})"
+        self.page.knobs.show_values(config)
+
+    def show_replay(self, text: str) -> None:
+        """What the re-simulation of an evaluated episode says (opened; matches the record or not)."""
+        if self.page.evaluated is not None:
+            self.page.evaluated.show_status(text)
 
     def show_forks_unavailable(self, reason: str) -> None:
         """Forks cannot be made in this session (e.g. a remote policy has no state to snapshot)."""

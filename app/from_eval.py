@@ -1,0 +1,183 @@
+"""`vla-sct app --from DIR`: the episodes of a `vla-sct eval` output folder, listed with a filter
+and a sort, and any of them re-simulated in the live scene from its recorded settings, seed and
+round memory (`sct_core.evaluation.replay_episode`), so the timeline and forks work on it; at its
+end the page says whether the re-simulated outcome and step count match the record."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+from typing import Protocol
+
+import viser
+
+from sct_core.evaluation.replay_episode import Replay, check, list_episodes, run_spec
+from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
+
+ALL = "all"
+SORTS = {
+    "as evaluated": None,
+    "outcome": lambda e: (e["outcome"], e["index"]),
+    "steps (most first)": lambda e: (-int(e["steps"]), e["index"]),
+    "task, init state": lambda e: (e["suite"], e["task_id"], e["init_state"], e["row"]),
+}
+MAX_TABLE_ROWS = 200  # a 500-episode run lists the first 200 of the filter (the dropdown has all)
+
+
+def check_folder(folder: Path) -> None:
+    """One-line `ValueError` unless `folder` is an eval output folder with evaluated episodes."""
+    if not (Path(folder) / "episodes.jsonl").is_file():
+        raise ValueError(f"--from {folder}: not a `vla-sct eval` output folder (no episodes.jsonl)")
+    if not list_episodes(folder):
+        raise ValueError(f"--from {folder}: no evaluated episodes in episodes.jsonl")
+
+
+def eval_settings(folder: Path) -> dict:
+    """The run fields of the folder's first evaluated episode (env, suite, policy, image size,
+    render quality, step cap, protocol) and its choice (task, init state, seed), as
+    `AppConfig.replace` keywords: the page's stack is then the one the episodes ran on."""
+    line = list_episodes(folder)[0]
+    spec = run_spec(folder, line)
+    return {
+        **{k: getattr(spec, k) for k in ("env", "suite", "image_size", "render_quality", "max_steps")},
+        "policy": spec.policy,
+        "protocol": line["protocol"],
+        "task": line["task_id"],
+        "init_state": line["init_state"],
+        "seed": line["seed"],
+        "warmup_episodes": 0,  # the re-simulated episodes bring their own round's memory
+    }
+
+
+def stop_word(line: dict) -> str:
+    if not line["self_stopped"]:
+        return "no"
+    return "early" if line.get("early_stop") else "yes"
+
+
+def episode_label(line: dict) -> str:
+    """The dropdown's name of an evaluated episode (unique: row and episode id)."""
+    return (
+        f"{line['row']} #{line['index']}: {line['suite']}/{line['task_id']} init {line['init_state']}"
+        f" · {line['outcome']} in {line['steps']} · {line['episode_id']}"
+    )
+
+
+def select(
+    episodes: list[dict], outcome: str = ALL, row: str = ALL, sort: str = "as evaluated"
+) -> list[dict]:
+    """The episodes with that outcome and row (`ALL`: any), in the order `sort` names."""
+    kept = [e for e in episodes if outcome in (ALL, e["outcome"]) and row in (ALL, e["row"])]
+    key = SORTS[sort]
+    return kept if key is None else sorted(kept, key=key)
+
+
+def table_html(episodes: list[dict], total: int) -> str:
+    cols = ("row", "task", "init", "seed", "outcome", "steps", "gate", "stop")
+    head = "".join(f"<th style='text-align:left;padding-right:6px'>{c}</th>" for c in cols)
+    body = []
+    for e in episodes[:MAX_TABLE_ROWS]:
+        cells = (
+            e["row"],
+            f"{e['suite']}/{e['task_id']}",
+            e["init_state"],
+            e["seed"],
+            e["outcome"],
+            e["steps"],
+            "opened" if e["gate_activated"] else "closed",
+            stop_word(e),
+        )
+        body.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+    note = f"{len(episodes)} of {total} episodes" + (
+        f" (first {MAX_TABLE_ROWS} listed)" if len(episodes) > MAX_TABLE_ROWS else ""
+    )
+    return (
+        f"<div style='font-size:0.75em;padding:0 1em 0 0.75em;max-height:16em;overflow-y:auto'>{note}"
+        f"<table style='border-collapse:collapse'><tr>{head}</tr>{''.join(body)}</table></div>"
+    )
+
+
+def match_text(replay: Replay) -> str:
+    """ "matches the record: ..." or "differs: recorded X, re-simulated Y" (after `check`)."""
+    got, want = replay.episode.result, replay.recorded
+    if replay.matches:
+        return f"matches the record: {got.outcome} after {got.steps} steps"
+    error = f" ({got.error})" if got.error else ""
+    return (
+        f"differs: recorded {want['outcome']} after {want['steps']} steps, "
+        f"re-simulated {got.outcome} after {got.steps}{error}"
+    )
+
+
+def opened_text(line: dict) -> str:
+    return (
+        f"re-simulating {line['row']} #{line['index']} (`{line['episode_id']}`), recorded "
+        f"{line['outcome']} after {line['steps']} steps: press Play"
+    )
+
+
+class ReplayReport(Protocol):
+    def show_replay(self, text: str) -> None: ...
+
+
+class ReplayCheck:
+    """An `EpisodeObserver` of a re-simulated episode: at its end, `check` it against the record
+    and report "matches the record" / "differs: ..." (`replay` is set once `prepare` returned)."""
+
+    def __init__(self, report: ReplayReport):
+        self.report = report
+        self.replay: Replay | None = None
+
+    def on_episode_start(self, meta: EpisodeMeta) -> None:
+        self.report.show_replay(opened_text(self.replay.recorded) if self.replay else "re-simulating")
+
+    def on_step(self, record: StepRecord) -> None:
+        pass
+
+    def on_episode_end(self, result: EpisodeResult) -> None:
+        self.report.show_replay(match_text(check(self.replay)))
+
+
+class EvaluatedControls(Protocol):
+    def request_open_evaluated(self, folder: Path, episode_id: str, row: str) -> None: ...
+
+
+class EvaluatedPanel:
+    """The folder's episodes: filter by outcome and row, sort, pick one and **Open** it."""
+
+    def __init__(self, server: viser.ViserServer, controls: EvaluatedControls, folder: Path):
+        gui = server.gui
+        self.folder = Path(folder)
+        self.episodes = list_episodes(self.folder)
+        outcomes = sorted({e["outcome"] for e in self.episodes})
+        rows = list(dict.fromkeys(e["row"] for e in self.episodes))
+        gui.add_markdown(f"**{len(self.episodes)} evaluated episodes** in `{self.folder}`")
+        self.outcome = gui.add_dropdown("Outcome", (ALL, *outcomes), initial_value=ALL)
+        self.row = gui.add_dropdown("Row", (ALL, *rows), initial_value=ALL)
+        self.sort = gui.add_dropdown("Sort", tuple(SORTS), initial_value="as evaluated")
+        self.choice = gui.add_dropdown("Episode", ("(none)",))
+        self.open = gui.add_button(
+            "Open (re-simulate)", hint="re-simulate it from its settings, seed and memory"
+        )
+        self.status = gui.add_markdown(" ")
+        self.table = gui.add_html(" ")
+        self._shown: dict[str, dict] = {}
+        for widget in (self.outcome, self.row, self.sort):
+            widget.on_update(lambda _: self.refresh())
+        self.open.on_click(lambda _: self._open(controls))
+        self.refresh()
+
+    def refresh(self) -> None:
+        shown = select(self.episodes, self.outcome.value, self.row.value, self.sort.value)
+        self._shown = {episode_label(e): e for e in shown}
+        self.choice.options = tuple(self._shown) or ("(none)",)
+        self.table.content = table_html(shown, len(self.episodes))
+
+    def _open(self, controls: EvaluatedControls) -> None:
+        line = self._shown.get(self.choice.value)
+        if line is not None:
+            self.status.content = f"_opening {html.escape(line['episode_id'])}…_"
+            controls.request_open_evaluated(self.folder, line["episode_id"], line["row"])
+
+    def show_status(self, text: str) -> None:
+        self.status.content = text

@@ -1,0 +1,125 @@
+"""`vla-sct app --from DIR` (re-simulate an evaluated episode in the live page) and the tau "would
+stop here" marker, against a real `vla-sct eval` folder on the embedded benchmark and a real
+`viser.ViserServer(port=0)` (no browser)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from app.from_eval import check_folder, select
+from app.main import AppConfig, main, serve
+from sct_core.evaluation.commands import eval_main
+from sct_core.evaluation.replay_episode import list_episodes
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    out = tmp_path_factory.mktemp("evalrun") / "out"
+    argv = [
+        "--suite", "spatial", "--tasks", "0", "--episodes-per-task", "2", "--warmup-episodes", "2",
+        "--modules", "all", "--image-size", "64", "--max-steps", "150", "--record", "none",
+        "--out", str(out),
+    ]  # fmt: skip
+    assert eval_main(argv) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def app(folder, tmp_path_factory):
+    """The app on the folder; the first evaluated episode is opened, re-simulated, at the start."""
+    memory = tmp_path_factory.mktemp("mem") / "memory.npz"
+    cfg = AppConfig().replace(from_dir=folder, port=0, memory=memory, record="none")
+    with serve(cfg) as (session, _url):
+        yield session
+
+
+def expected_stop(records, tau: float, min_steps: int, persistence: int = 1) -> int | None:
+    """The controller's stop rule, step by step: the page step of the stop, or None."""
+    above = 0
+    for t, r in enumerate(records):
+        s = r.termination.best_score if r.termination is not None else math.nan
+        above = above + 1 if s > tau else 0
+        if above >= persistence and t >= min_steps:
+            return t + 1
+    return None
+
+
+def test_an_evaluated_episode_is_re_simulated_live_as_recorded(app, folder):
+    session, episodes = app, list_episodes(folder)
+    page = session.view.page
+    assert [e["row"] for e in episodes] == ["all", "all"]
+    assert "2 of 2 episodes" in page.evaluated.table.content
+    for line in episodes:
+        session.open_evaluated(folder, line["episode_id"], line["row"])
+        assert "re-simulating" in page.evaluated.status.content
+        assert session.episode.episode_id == line["episode_id"] and not session.view.records
+        result = session.run_to_end()
+        assert (result.outcome, result.steps) == (line["outcome"], line["steps"])
+        want = f"matches the record: {line['outcome']} after {line['steps']} steps"
+        assert page.evaluated.status.content == want
+        # stepped through the normal view: the timeline has every step
+        assert len(session.view.records) == line["steps"] + (1 if line["self_stopped"] else 0)
+        assert session.config.module_ab and session.config.module_c  # the row's knobs ("all")
+
+
+def test_a_re_simulated_episode_forks_like_a_live_run(app, folder):
+    session = app
+    line = list_episodes(folder)[1]
+    session.open_evaluated(folder, line["episode_id"], line["row"])
+    first = session.run_to_end()
+    path = np.stack([r.eef_pos for r in session.view.records])
+    session.fork(20)
+    fork = session.run_to_end()
+    assert (fork.outcome, fork.steps) == (first.outcome, first.steps)
+    np.testing.assert_array_equal(np.stack([r.eef_pos for r in session.view.records]), path)
+
+
+def test_the_list_filters_and_sorts(folder):
+    episodes = list_episodes(folder)
+    outcome = episodes[0]["outcome"]
+    assert all(e["outcome"] == outcome for e in select(episodes, outcome=outcome))
+    assert select(episodes, row="nope") == []
+    steps = [e["steps"] for e in select(episodes, sort="steps (most first)")]
+    assert steps == sorted(steps, reverse=True)
+
+
+def test_a_folder_that_is_not_an_eval_output_is_refused_in_one_line(tmp_path, capsys):
+    with pytest.raises(ValueError, match="not a `vla-sct eval` output folder"):
+        check_folder(tmp_path)
+    assert main(["--from", str(tmp_path)], "vla-sct app") == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "no episodes.jsonl" in err
+
+
+def test_the_tau_slider_moves_the_would_stop_marker_without_a_re_run(app, folder):
+    session = app
+    line = list_episodes(folder)[0]
+    session.open_evaluated(folder, line["episode_id"], line["row"])
+    session.run_to_end()
+    records = list(session.view.records)
+    s = np.array([r.termination.best_score for r in records])
+    assert np.isfinite(s).all()  # module C scores every step (the warm-up gave success images)
+    page = session.view.page
+    session.set_param("min_steps_before_stop", 5)
+    for tau in (float(np.nanmax(s[5:])) - 0.002, float(np.median(s[5:])), 0.999):
+        session.set_param("tau", round(tau, 3))
+        want = expected_stop(records, round(tau, 3), 5)
+        text = page.would_stop.content
+        assert f"with tau {round(tau, 3):.3f} and min steps 5" in text
+        if want is None:
+            assert "would not stop in its" in text
+        else:
+            assert f"would stop at step {want} (" in text
+            data = page.plots.scores.data
+            marker = data[-1]  # the "would stop" series: a vertical line at that step
+            assert set(data[0][np.isfinite(marker)]) == {float(want)}
+    assert session.view.records == records  # nothing was re-run
+    session.set_param("stop_persistence", 3)
+    tau = round(float(np.median(s[5:])), 3)
+    session.set_param("tau", tau)
+    want = expected_stop(records, tau, 5, 3)
+    assert (f"would stop at step {want} (" if want else "would not stop") in page.would_stop.content
+    session.set_param("stop_persistence", 1)

@@ -176,7 +176,6 @@ class EvaluatedPanel:
     def _open(self, controls: EvaluatedControls) -> None:
         line = self._shown.get(self.choice.value)
         if line is not None:
-            self.status.content = f"_opening {html.escape(line['episode_id'])}…_"
             controls.request_open_evaluated(self.folder, line["episode_id"], line["row"])
 
     def show_status(self, text: str) -> None:

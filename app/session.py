@@ -230,12 +230,12 @@ class Session:
             if new == self.choice:
                 return  # a widget re-sending its value (e.g. when a page connects) changes nothing
             self.choice = new
-            self.replay_of = None
+            was_replay, self.replay_of = self.replay_of is not None, None
             self.playing = False
             if suite_changed:
                 self.open()
             else:
-                if task_changed:
+                if task_changed or was_replay:  # the page showed the re-simulated episode's memory
                     self._show_memory("")
                 self.start_episode()
             if task_changed and self.options.warmup_episodes > 0 and self.needs_warm_up():
@@ -268,6 +268,9 @@ class Session:
         replay = prepare(folder, episode_id, row=row, stack=self.stack, observers=(*observers, checker))
         replay.episode.controller.update_config(self.config)  # as recorded unless a knob moved
         checker.replay = replay
+        key, line = self.stack.task(self.choice.task_id).key, replay.recorded
+        note = f"the memory round {line['round']} of row {row} started from (the re-simulated episode's)"
+        self.view.show_memory(replay.episode.controller.memory, key, folder, note)
         return replay.episode
 
     def set_param(self, path: str, value: object) -> SCTConfig:

@@ -55,6 +55,7 @@ def test_an_evaluated_episode_is_re_simulated_live_as_recorded(app, folder):
     for line in episodes:
         session.open_evaluated(folder, line["episode_id"], line["row"])
         assert "re-simulating" in page.evaluated.status.content
+        assert f"memory round {line['round']} of row all" in page.memory.summary.content
         assert session.episode.episode_id == line["episode_id"] and not session.view.records
         result = session.run_to_end()
         assert (result.outcome, result.steps) == (line["outcome"], line["steps"])
@@ -109,6 +110,7 @@ def test_the_tau_slider_moves_the_would_stop_marker_without_a_re_run(app, folder
         want = expected_stop(records, round(tau, 3), 5)
         text = page.would_stop.content
         assert f"with tau {round(tau, 3):.3f} and min steps 5" in text
+        assert want is not None or tau == 0.999  # the first value stops: just below the highest S_max
         if want is None:
             assert "would not stop in its" in text
         else:

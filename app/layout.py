@@ -14,6 +14,7 @@ from app.gauges import GaugesView
 from app.images import ImagesView
 from app.panels import Controls, EpisodePanel, KnobsPanel, MemoryPanel, RecordingPanel, TimelinePanel
 from app.plots import PlotsView
+from app.tune_tab import TuneTab
 from sct_core.config import SCTConfig
 
 # A page script (viser has no API for one: an <img> whose load fails runs its onerror handler when
@@ -60,6 +61,7 @@ class Page:
     plots: PlotsView
     would_stop: viser.GuiMarkdownHandle  # where the current tau / min steps would have stopped the run
     evaluated: EvaluatedPanel | None = None  # `--from DIR`: the eval folder's episodes
+    tune: TuneTab | None = None  # `--tune-from DIR`: the batch's stop curves
 
 
 def build_page(
@@ -69,6 +71,7 @@ def build_page(
     suites: tuple[str, ...],
     suite: str,
     from_dir: Path | None = None,
+    tune_from: Path | None = None,
 ) -> Page:
     gui = server.gui
     gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
@@ -94,6 +97,10 @@ def build_page(
     with tabs.add_tab("Memory", viser.Icon.DATABASE):
         memory = MemoryPanel(server, controls)
         recording = RecordingPanel(server)
+    tune = None
+    if tune_from is not None:
+        with tabs.add_tab("Tune", viser.Icon.CHART_LINE):
+            tune = TuneTab(server, tune_from)
     with gui.add_folder("Time series", expand_by_default=True):
         plots = PlotsView(server)
     return Page(
@@ -111,4 +118,5 @@ def build_page(
         plots,
         would_stop,
         evaluated,
+        tune,
     )

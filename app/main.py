@@ -20,6 +20,7 @@ from app.layout import build_page
 from app.session import EpisodeChoice, Session, SessionOptions
 from app.view import SCENE_HZ, AppView
 from sct_core.envs.factory import make_env, suites_for
+from sct_core.evaluation.traces import load_traces
 from sct_core.memory import ExperienceMemory, MemoryFileError
 from sct_core.preflight import (
     SetupError,
@@ -66,6 +67,9 @@ class AppConfig:
     from_dir: Annotated[Path | None, tyro.conf.arg(name="from")] = None
     """A `vla-sct eval` output folder: list its episodes and re-simulate any of them live (the
     folder's env, policy, image size and step cap replace those flags)."""
+    tune_from: Path | None = None
+    """Traces of a `vla-sct eval` run (its folder or a .parquet file): a Tune tab shows `vla-sct
+    tune`'s stop curves with the tau slider's value marked."""
 
     def __post_init__(self) -> None:
         self.run.single("the app")
@@ -91,7 +95,7 @@ def create_app(server: viser.ViserServer, cfg: AppConfig) -> Session:
     choice = EpisodeChoice(run.suite, cfg.task, cfg.init_state, cfg.seed, run.protocol)
     sct = run.controller_config()
     session = Session(SessionOptions(run, cfg.learn_online), choice, sct)
-    page = build_page(server, session, sct, suites_for(run.env), run.suite, cfg.from_dir)
+    page = build_page(server, session, sct, suites_for(run.env), run.suite, cfg.from_dir, cfg.tune_from)
     session.attach(AppView(server, page, cfg.scene_hz))
     session.open()
     if cfg.from_dir is not None:
@@ -173,6 +177,8 @@ def main(argv: list[str], prog: str) -> int:
         if cfg.from_dir is not None:  # checked here, not in AppConfig: tyro would box the message
             check_folder(cfg.from_dir)
             cfg = cfg.replace(**eval_settings(cfg.from_dir))
+        if cfg.tune_from is not None:
+            load_traces(cfg.tune_from)  # a folder without traces, or traces of several runs: one line
         unreachable = check_start(cfg, prog)
     except ValueError as exc:  # a bad flag value or set-up: one line, before the server starts
         print(f"{prog}: {exc}", file=sys.stderr)

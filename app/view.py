@@ -372,6 +372,8 @@ class AppView:
                 self._draw_gui(self.records[-1], self.history, live=True)
         if self.records:
             self._update_plots(self.cursor)  # the "would stop here" marker moves with tau at once
+        if self.page.tune is not None:
+            self.page.tune.show(config)  # the batch curves' marker too
 
     def _show_title(self) -> None:
         meta = self.meta

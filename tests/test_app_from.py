@@ -13,6 +13,7 @@ from app.from_eval import check_folder, select
 from app.main import AppConfig, main, serve
 from sct_core.evaluation.commands import eval_main
 from sct_core.evaluation.replay_episode import list_episodes
+from sct_core.evaluation.traces import load_traces
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +32,7 @@ def folder(tmp_path_factory):
 def app(folder, tmp_path_factory):
     """The app on the folder; the first evaluated episode is opened, re-simulated, at the start."""
     memory = tmp_path_factory.mktemp("mem") / "memory.npz"
-    cfg = AppConfig().replace(from_dir=folder, port=0, memory=memory, record="none")
+    cfg = AppConfig().replace(from_dir=folder, tune_from=folder, port=0, memory=memory, record="none")
     with serve(cfg) as (session, _url):
         yield session
 
@@ -125,3 +126,33 @@ def test_the_tau_slider_moves_the_would_stop_marker_without_a_re_run(app, folder
     want = expected_stop(records, tau, 5, 3)
     assert (f"would stop at step {want} (" if want else "would not stop") in page.would_stop.content
     session.set_param("stop_persistence", 1)
+
+
+def batch_early_stops(folder, tau: float, min_steps: int) -> tuple[int, int]:
+    """(early stops, episodes with a known outcome) over the folder's traces, episode by episode."""
+    traces = load_traces(folder)
+    early = known = 0
+    for a, b in zip(traces.starts[:-1], traces.starts[1:], strict=True):
+        s, goal = traces.columns["s_max"][a:b], traces.columns["goal_holds"][a:b]
+        stop = next((t for t in range(min_steps, b - a) if s[t] > tau), None)
+        if stop is None and traces.columns["stop"][b - 1]:
+            continue  # censored: the recorded run stopped before this value would
+        known += 1
+        early += stop is not None and not (stop > 0 and goal[stop - 1])
+    return early, known
+
+
+def test_the_tune_tab_marks_the_slider_on_the_batch_curves(app, folder):
+    session, tab = app, app.view.page.tune
+    session.set_param("min_steps_before_stop", 5)
+    for tau in (0.6, 0.95, 0.999):
+        session.set_param("tau", tau)
+        early, known = batch_early_stops(folder, tau, 5)
+        assert known == 2
+        assert (
+            f"at tau {tau:.3f} (min steps 5) over {known} episodes: early stops {100 * early / known:.1f} %"
+            in (tab.text.content)
+        )
+        x, marker = tab.plot.data[0], tab.plot.data[-1]
+        assert set(x[np.isfinite(marker)]) == {tau}
+    session.set_param("min_steps_before_stop", 20)

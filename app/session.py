@@ -33,7 +33,7 @@ from sct_core.config import (
     replace_path,
     with_modules,
 )
-from sct_core.evaluation.replay_episode import find_episode, prepare
+from sct_core.evaluation.replay_episode import find_episode, prepare, round_memory, run_spec
 from sct_core.fork import EpisodeSnapshot, SnapshotUnsupported
 from sct_core.memory import ExperienceMemory
 from sct_core.records import PROTOCOLS, EpisodeResult, StepRecord
@@ -248,6 +248,8 @@ class Session:
         it. At its end the page says whether outcome and steps match the record."""
         with self._lock:
             line = find_episode(folder, episode_id, row)
+            run_spec(folder, line)  # what cannot be rebuilt (settings, round memory) fails here,
+            round_memory(folder, line)  # before the page changes
             self.playing = False
             self.replay_of = None
             if line["suite"] != self.choice.suite:

@@ -94,8 +94,14 @@ class TuneTab:
             aspect=1.6,
         )
         self.text = gui.add_markdown(" ")
+        self._shown: tuple | None = None  # the stop knobs drawn last
 
     def show(self, cfg: SCTConfig) -> None:
+        """Curves and line for `cfg`'s tau, min steps and persistence (nothing when none moved)."""
+        knobs = (float(cfg.tau), int(cfg.min_steps_before_stop), int(cfg.stop_persistence))
+        if knobs == self._shown:
+            return
+        self._shown = knobs
         taus = tau_values(cfg.tau)
         outcomes = self.batch.outcomes(cfg, taus)
         mean_length = max(1.0, float(self.batch.data.lengths.mean())) if self.batch.data.num_episodes else 1.0

@@ -44,9 +44,11 @@ class WouldStop:
     text: str
 
 
-def would_stop(records: Sequence[StepRecord], cfg: SCTConfig | None, self_stopped: bool = False) -> WouldStop:
+def would_stop(
+    records: Sequence[StepRecord], cfg: SCTConfig | None, self_stopped: bool = False, ended: bool = True
+) -> WouldStop:
     """Where `cfg` would have stopped these records (`self_stopped`: the run itself stopped at its
-    last record, so what a later stop would do is unknown)."""
+    last record, so what a later stop would do is unknown; not `ended`: the run goes on)."""
     if cfg is None or not records:
         return WouldStop(None, " ")
     if np.isnan(s_max_series(records)).all():
@@ -59,7 +61,8 @@ def would_stop(records: Sequence[StepRecord], cfg: SCTConfig | None, self_stoppe
         if self_stopped:
             where = f"by step {n}, where it stopped (after: unknown)"
             return WouldStop(None, f"{knobs} this run would not stop {where}")
-        return WouldStop(None, f"{knobs} this run would not stop in its {n} steps")
+        so_far = "" if ended else " so far"
+        return WouldStop(None, f"{knobs} this run would not stop in its {n} steps{so_far}")
     goal_at_stop = t > 0 and records[t - 1].goal_holds
     first_goal = next((i for i, r in enumerate(records) if r.goal_holds), None)
     if goal_at_stop:

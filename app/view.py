@@ -268,7 +268,7 @@ class AppView:
         """The time series, with the timeline's `cursor` and where the current knobs would have
         stopped the run (also written as a line under the timeline)."""
         stopped = self.result is not None and self.result.self_stopped
-        marker = would_stop(self.records, self.config, stopped)
+        marker = would_stop(self.records, self.config, stopped, ended=self.result is not None)
         self.page.would_stop.content = marker.text
         self.page.plots.update(self.history, cursor, marker.step)
 

@@ -5,11 +5,12 @@ stop here" marker, against a real `vla-sct eval` folder on the embedded benchmar
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from app.from_eval import check_folder, select
+from app.from_eval import check_folder, match_text, select
 from app.main import AppConfig, main, serve
 from sct_core.evaluation.commands import eval_main
 from sct_core.evaluation.replay_episode import list_episodes
@@ -156,3 +157,25 @@ def test_the_tune_tab_marks_the_slider_on_the_batch_curves(app, folder):
         x, marker = tab.plot.data[0], tab.plot.data[-1]
         assert set(x[np.isfinite(marker)]) == {tau}
     session.set_param("min_steps_before_stop", 20)
+
+
+def test_an_episode_that_cannot_be_rebuilt_leaves_the_page_as_it_was(app, folder):
+    session, line = app, list_episodes(folder)[0]
+    before = (session.episode, session.view.run_label, session.replay_of)
+    rounds, aside = folder / "memory" / "all-rounds.json", folder / "rounds.kept"
+    rounds.rename(aside)
+    try:
+        with pytest.raises(ValueError, match="no memory note for round"):
+            session.open_evaluated(folder, line["episode_id"], line["row"])
+    finally:
+        aside.rename(rounds)
+    assert (session.episode, session.view.run_label, session.replay_of) == before
+
+
+def test_a_difference_from_the_record_is_said_with_both_outcomes():
+    result = SimpleNamespace(outcome="failure", steps=150, error="")
+    replay = SimpleNamespace(
+        episode=SimpleNamespace(result=result), recorded={"outcome": "success", "steps": 57}
+    )
+    replay.matches = False
+    assert match_text(replay) == "differs: recorded success after 57 steps, re-simulated failure after 150"

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from app.from_eval import check_folder, match_text, select
+from app.from_eval import check_folder, episode_label, match_text, select
 from app.main import AppConfig, main, serve
 from sct_core.evaluation.commands import eval_main
 from sct_core.evaluation.replay_episode import list_episodes
@@ -54,9 +54,12 @@ def test_an_evaluated_episode_is_re_simulated_live_as_recorded(app, folder):
     page = session.view.page
     assert [e["row"] for e in episodes] == ["all", "all"]
     assert "2 of 2 episodes" in page.evaluated.table.content
-    for line in episodes:
-        session.open_evaluated(folder, line["episode_id"], line["row"])
+    for line in episodes:  # as a user does: pick it in the list, press Open
+        page.evaluated.choice.value = episode_label(line)
+        page.evaluated.open.value = True
+        session.wait_idle()
         assert "re-simulating" in page.evaluated.status.content
+        assert page.knobs.sliders["tau"].value == line["config"]["tau"]  # the row's recorded knobs
         assert f"memory round {line['round']} of row all" in page.memory.summary.content
         assert session.episode.episode_id == line["episode_id"] and not session.view.records
         result = session.run_to_end()
@@ -106,9 +109,10 @@ def test_the_tau_slider_moves_the_would_stop_marker_without_a_re_run(app, folder
     s = np.array([r.termination.best_score for r in records])
     assert np.isfinite(s).all()  # module C scores every step (the warm-up gave success images)
     page = session.view.page
-    session.set_param("min_steps_before_stop", 5)
+    page.knobs.sliders["min_steps_before_stop"].value = 5  # the slider, as on the page
     for tau in (float(np.nanmax(s[5:])) - 0.002, float(np.median(s[5:])), 0.999):
-        session.set_param("tau", round(tau, 3))
+        page.knobs.sliders["tau"].value = round(tau, 3)
+        assert session.config.tau == round(tau, 3)
         want = expected_stop(records, round(tau, 3), 5)
         text = page.would_stop.content
         assert f"with tau {round(tau, 3):.3f} and min steps 5" in text
@@ -121,12 +125,12 @@ def test_the_tau_slider_moves_the_would_stop_marker_without_a_re_run(app, folder
             marker = data[-1]  # the "would stop" series: a vertical line at that step
             assert set(data[0][np.isfinite(marker)]) == {float(want)}
     assert session.view.records == records  # nothing was re-run
-    session.set_param("stop_persistence", 3)
+    page.knobs.sliders["stop_persistence"].value = 3
     tau = round(float(np.median(s[5:])), 3)
-    session.set_param("tau", tau)
+    page.knobs.sliders["tau"].value = tau
     want = expected_stop(records, tau, 5, 3)
     assert (f"would stop at step {want} (" if want else "would not stop") in page.would_stop.content
-    session.set_param("stop_persistence", 1)
+    page.knobs.sliders["stop_persistence"].value = 1
 
 
 def batch_early_stops(folder, tau: float, min_steps: int) -> tuple[int, int]:
@@ -144,10 +148,10 @@ def batch_early_stops(folder, tau: float, min_steps: int) -> tuple[int, int]:
 
 
 def test_the_tune_tab_marks_the_slider_on_the_batch_curves(app, folder):
-    session, tab = app, app.view.page.tune
-    session.set_param("min_steps_before_stop", 5)
+    session, tab, knobs = app, app.view.page.tune, app.view.page.knobs
+    knobs.sliders["min_steps_before_stop"].value = 5
     for tau in (0.6, 0.95, 0.999):
-        session.set_param("tau", tau)
+        knobs.sliders["tau"].value = tau
         early, known = batch_early_stops(folder, tau, 5)
         assert known == 2
         assert (
@@ -155,8 +159,8 @@ def test_the_tune_tab_marks_the_slider_on_the_batch_curves(app, folder):
             in (tab.text.content)
         )
         x, marker = tab.plot.data[0], tab.plot.data[-1]
-        assert set(x[np.isfinite(marker)]) == {tau}
-    session.set_param("min_steps_before_stop", 20)
+        assert set(x[np.isfinite(marker)]) == {tau} and session.config.tau == tau
+    knobs.sliders["min_steps_before_stop"].value = 20
 
 
 def test_an_episode_that_cannot_be_rebuilt_leaves_the_page_as_it_was(app, folder):

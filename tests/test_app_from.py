@@ -83,8 +83,12 @@ def test_a_re_simulated_episode_forks_like_a_live_run(app, folder):
     np.testing.assert_array_equal(np.stack([r.eef_pos for r in session.view.records]), path)
 
 
-def test_the_list_filters_and_sorts(folder):
-    episodes = list_episodes(folder)
+def test_the_list_filters_and_sorts(app, folder):
+    panel, episodes = app.view.page.evaluated, list_episodes(folder)
+    panel.outcome.value = episodes[0]["outcome"]
+    n = sum(e["outcome"] == episodes[0]["outcome"] for e in episodes)
+    assert len(panel.choice.options) == n and f"{n} of 2 episodes" in panel.table.content
+    panel.outcome.value = "all"
     outcome = episodes[0]["outcome"]
     assert all(e["outcome"] == outcome for e in select(episodes, outcome=outcome))
     assert select(episodes, row="nope") == []

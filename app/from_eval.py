@@ -14,7 +14,7 @@ import viser
 from sct_core.evaluation.replay_episode import Replay, check, list_episodes, run_spec
 from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
 
-ALL = "all"
+ALL = "(any)"  # not a row name: eval rows are named after their modules, e.g. "all"
 SORTS = {
     "as evaluated": None,
     "outcome": lambda e: (e["outcome"], e["index"]),

@@ -86,12 +86,12 @@ def build_page(
         timeline = TimelinePanel(server, controls)
         would_stop = gui.add_markdown(" ")
     tabs = gui.add_tab_group()
-    evaluated = None
-    if from_dir is not None:
-        with tabs.add_tab("Evaluated episodes", viser.Icon.LIST):
-            evaluated = EvaluatedPanel(server, controls, from_dir)
     with tabs.add_tab("Episode", viser.Icon.PLAYER_PLAY):
         episode = EpisodePanel(server, controls, suites, suite)
+    evaluated = None
+    if from_dir is not None:  # after Episode, so Play / Step show first
+        with tabs.add_tab("Evaluated episodes", viser.Icon.LIST):
+            evaluated = EvaluatedPanel(server, controls, from_dir)
     with tabs.add_tab("SCT knobs", viser.Icon.ADJUSTMENTS):
         knobs = KnobsPanel(server, controls, cfg)
     with tabs.add_tab("Memory", viser.Icon.DATABASE):

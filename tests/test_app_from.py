@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from app.from_eval import check_folder, episode_label, match_text, select
+from app.from_eval import ALL, check_folder, episode_label, match_text, select
 from app.main import AppConfig, main, serve
 from sct_core.evaluation.commands import eval_main
 from sct_core.evaluation.replay_episode import list_episodes
@@ -88,7 +88,11 @@ def test_the_list_filters_and_sorts(app, folder):
     panel.outcome.value = episodes[0]["outcome"]
     n = sum(e["outcome"] == episodes[0]["outcome"] for e in episodes)
     assert len(panel.choice.options) == n and f"{n} of 2 episodes" in panel.table.content
-    panel.outcome.value = "all"
+    panel.outcome.value = ALL
+    # a dropdown with a repeated option blanks the whole page in the browser (Mantine): the row
+    # "all" must not meet the filter's "any"
+    for dropdown in (panel.outcome, panel.row, panel.sort, panel.choice):
+        assert len(set(dropdown.options)) == len(dropdown.options)
     outcome = episodes[0]["outcome"]
     assert all(e["outcome"] == outcome for e in select(episodes, outcome=outcome))
     assert select(episodes, row="nope") == []

@@ -459,9 +459,12 @@ class AppView:
         self.page.knobs.show_values(config)
 
     def show_replay(self, text: str) -> None:
-        """What the re-simulation of an evaluated episode says (opened; matches the record or not)."""
+        """What the re-simulation of an evaluated episode says (opened; matches the record or not):
+        in its tab and in the event log (seen from any tab)."""
         if self.page.evaluated is not None:
             self.page.evaluated.show_status(text)
+        self.log.append(LogLine(len(self.records), text.replace("`", ""), "outcome"))
+        self._show_log()
 
     def show_forks_unavailable(self, reason: str) -> None:
         """Forks cannot be made in this session (e.g. a remote policy has no state to snapshot)."""

@@ -65,7 +65,7 @@ def test_an_evaluated_episode_is_re_simulated_live_as_recorded(app, folder):
         result = session.run_to_end()
         assert (result.outcome, result.steps) == (line["outcome"], line["steps"])
         want = f"matches the record: {line['outcome']} after {line['steps']} steps"
-        assert page.evaluated.status.content == want
+        assert page.evaluated.status.content == want and want in page.timeline.log.content
         # stepped through the normal view: the timeline has every step
         assert len(session.view.records) == line["steps"] + (1 if line["self_stopped"] else 0)
         assert session.config.module_ab and session.config.module_c  # the row's knobs ("all")

@@ -465,7 +465,11 @@ class RunningApp:
 
     def stop(self) -> tuple[str, str]:
         self.proc.send_signal(signal.SIGINT)
-        out, err = self.proc.communicate(timeout=60)
+        try:  # a loaded 2-core machine has taken over a minute to close the page and its env
+            out, err = self.proc.communicate(timeout=240)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise
         return out, err
 
 

@@ -13,22 +13,19 @@ steps saved (`stop_outcome` plus the rates). Minimum and median over repeats are
 
 from __future__ import annotations
 
-import os
+import json
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import tyro
 
-import json  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
+from sct_core.process_env import configure_process
 
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
-
-from sct_core.config import SCTConfig, config_to_dict  # noqa: E402
-from sct_core.evaluation.traces import EpisodeTrace, config_hash, load_traces, write_traces  # noqa: E402
-from sct_core.evaluation.tune import StopData, stop_outcome  # noqa: E402
+if TYPE_CHECKING:
+    from sct_core.evaluation.traces import EpisodeTrace
 
 
 @dataclass(frozen=True)
@@ -42,6 +39,11 @@ class Args:
 
 
 def synthetic(episodes: int, steps: int, seed: int = 0) -> list[EpisodeTrace]:
+    import numpy as np
+
+    from sct_core.config import SCTConfig, config_to_dict
+    from sct_core.evaluation.traces import EpisodeTrace, config_hash
+
     rng = np.random.default_rng(seed)
     cfg = config_to_dict(SCTConfig())
     info = {
@@ -91,7 +93,13 @@ def synthetic(episodes: int, steps: int, seed: int = 0) -> list[EpisodeTrace]:
 
 
 def main() -> None:
+    configure_process()  # before numpy's BLAS is imported
     args = tyro.cli(Args)
+    import numpy as np
+
+    from sct_core.evaluation.traces import load_traces, write_traces
+    from sct_core.evaluation.tune import StopData, stop_outcome
+
     with tempfile.TemporaryDirectory() as tmp:
         path = write_traces(Path(tmp) / "bench.parquet", synthetic(args.episodes, args.steps))
         size = path.stat().st_size

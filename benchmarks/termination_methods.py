@@ -23,28 +23,19 @@ on the select half, reported on the held-out half.
 
 from __future__ import annotations
 
-import os
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import tyro
 
-import dataclasses  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
+from sct_core.process_env import configure_process
 
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
+if TYPE_CHECKING:
+    import numpy as np
 
-from sct_core.config import SCTConfig  # noqa: E402
-from sct_core.evaluation.tables import wilson_interval  # noqa: E402
-from sct_core.evaluation.traces import load_traces  # noqa: E402
-from sct_core.evaluation.tune import StopData, auroc, recommend_stop, select_half, stop_outcome  # noqa: E402
-from sct_core.termination_methods import (  # noqa: E402
-    ContrastiveScore,
-    MaskedScore,
-    PearsonScore,
-    change_mask,
-    persistent,
-)
+    from sct_core.evaluation.tune import StopData
 
 METHODS = ("pearson (paper)", "contrastive", "masked", "masked contrastive")
 
@@ -65,6 +56,10 @@ class Args:
 
 
 def _scorers(z: dict, task: int, args: Args) -> dict:
+    import numpy as np
+
+    from sct_core.termination_methods import ContrastiveScore, MaskedScore, PearsonScore, change_mask
+
     warm = (z["kind"] == "warmup") & (z["task"] == task)
     pos, neg = [], []
     for init in np.unique(z["init"][warm]):
@@ -91,6 +86,12 @@ def _scorers(z: dict, task: int, args: Args) -> dict:
 
 def method_stopdata(path: Path, args: Args) -> tuple[StopData, dict[str, np.ndarray], float]:
     """StopData of a suite's traces and, per method, its (E, T) score array aligned like S_max."""
+    import numpy as np
+
+    from sct_core.config import SCTConfig
+    from sct_core.evaluation.traces import load_traces
+    from sct_core.evaluation.tune import StopData
+
     suite = path.stem
     traces = load_traces(path.with_suffix(".parquet"))
     data = StopData.from_traces(traces)
@@ -122,6 +123,10 @@ def method_stopdata(path: Path, args: Args) -> tuple[StopData, dict[str, np.ndar
 
 
 def _step_auroc(data: StopData, s: np.ndarray) -> float:
+    import numpy as np
+
+    from sct_core.evaluation.tune import auroc
+
     ok = np.isfinite(s)
     return auroc(s[ok], data.goal_now[ok])
 
@@ -129,6 +134,10 @@ def _step_auroc(data: StopData, s: np.ndarray) -> float:
 def _onset_auroc(data: StopData, s: np.ndarray, window: int = 10) -> float:
     """AUROC of "goal just reached" (the first `window` goal-holding steps of each episode)
     against every step before the goal first held: the decision a stop has to make."""
+    import numpy as np
+
+    from sct_core.evaluation.tune import auroc
+
     t = np.arange(s.shape[1])
     first = np.where(data.goal_now.any(axis=1), data.goal_now.argmax(axis=1), s.shape[1])[:, None]
     pos = data.goal_now & (t < first + window)
@@ -138,6 +147,8 @@ def _onset_auroc(data: StopData, s: np.ndarray, window: int = 10) -> float:
 
 
 def _bootstrap(data: StopData, s: np.ndarray, n: int, rng, stat=_step_auroc) -> tuple[float, float]:
+    import numpy as np
+
     vals = []
     for _ in range(n):
         idx = rng.integers(0, data.num_episodes, data.num_episodes)
@@ -148,6 +159,8 @@ def _bootstrap(data: StopData, s: np.ndarray, n: int, rng, stat=_step_auroc) -> 
 
 
 def _grid(s: np.ndarray) -> list[float]:
+    import numpy as np
+
     v = s[np.isfinite(s)]
     return sorted(set(np.quantile(v, np.linspace(0.5, 1.0, 201)).tolist())) if len(v) else []
 
@@ -157,6 +170,8 @@ def _with(data: StopData, s: np.ndarray) -> StopData:
 
 
 def _rate(k: int, n: int) -> str:
+    from sct_core.evaluation.tables import wilson_interval
+
     if n == 0:
         return "-"
     lo, hi = wilson_interval(k, n)
@@ -164,6 +179,10 @@ def _rate(k: int, n: int) -> str:
 
 
 def _held_out(data: StopData, s: np.ndarray, args: Args) -> tuple[str, str, str, str]:
+    import numpy as np
+
+    from sct_core.evaluation.tune import recommend_stop, select_half, stop_outcome
+
     sel = select_half(data.episode_ids)
     d_sel, d_rep = _with(data.subset(sel), s[sel]), _with(data.subset(~sel), s[~sel])
     grid = _grid(s[sel])
@@ -186,7 +205,10 @@ def _held_out(data: StopData, s: np.ndarray, args: Args) -> tuple[str, str, str,
 
 
 def main() -> None:
+    configure_process()  # before numpy's BLAS is imported
     args = tyro.cli(Args)
+    import numpy as np
+
     rng = np.random.default_rng(0)
     pooled: dict[str, list] = {m: [] for m in METHODS}
     datas = []
@@ -219,6 +241,11 @@ def main() -> None:
 def _persistence_table(data: StopData, args: Args) -> str:
     """The paper's S_max under the rule "S_max > tau for k consecutive steps": per k, tau chosen
     on the select half (early stops <= limit, then highest implied success), reported held out."""
+    import numpy as np
+
+    from sct_core.evaluation.tune import recommend_stop, select_half, stop_outcome
+    from sct_core.termination_methods import persistent
+
     sel = select_half(data.episode_ids)
     taus = [float(t) for t in np.round(np.arange(0.90, 1.0 + 1e-9, 0.0025), 4)]
     lines = [
@@ -254,13 +281,19 @@ def _row(suite: str, m: str, data: StopData, s: np.ndarray, args: Args, rng) -> 
     return f"| {suite} | {m} | " + " | ".join(aucs + list(cells)) + " |"
 
 
-def _pad(x: np.ndarray, width: int, fill=np.nan) -> np.ndarray:
-    out = np.full((x.shape[0], width), fill, dtype=x.dtype if fill is not np.nan else np.float64)
+def _pad(x: np.ndarray, width: int, fill: float | bool = float("nan")) -> np.ndarray:
+    import numpy as np
+
+    out = np.full((x.shape[0], width), fill, dtype=x.dtype if isinstance(fill, bool) else np.float64)
     out[:, : x.shape[1]] = x
     return out
 
 
 def _concat(datas: list[StopData], width: int) -> StopData:
+    import numpy as np
+
+    from sct_core.evaluation.tune import StopData
+
     return StopData(
         s_max=np.concatenate([_pad(d.s_max, width) for d in datas]),
         goal_now=np.concatenate([_pad(d.goal_now, width, False) for d in datas]),

@@ -20,14 +20,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
+import tyro
+from tqdm import tqdm
 
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
-from tqdm import tqdm  # noqa: E402
-
-from sct_core.data.collect import parse_range  # noqa: E402
+from sct_core.process_env import configure_process
 
 
 @dataclass(frozen=True)
@@ -56,6 +52,9 @@ def _wilson(k: int, n: int) -> tuple[float, float]:
 
 
 def success(args: Args) -> dict:
+    import numpy as np
+
+    from sct_core.data.collect import parse_range
     from sct_core.runner import episode_seed
     from sct_core.stack import PolicySpec, RunSpec, build_stack
 
@@ -91,6 +90,7 @@ def success(args: Args) -> dict:
 
 
 def latency(args: Args) -> dict:
+    import numpy as np
     import torch
 
     from sct_core.envs.factory import make_env
@@ -131,6 +131,9 @@ def latency(args: Args) -> dict:
 
 
 def diagnose(args: Args) -> None:
+    import numpy as np
+
+    from sct_core.data.collect import parse_range
     from sct_core.envs.factory import make_env
     from sct_core.policies.factory import make_policy
     from sct_core.runner import episode_seed
@@ -162,6 +165,8 @@ def diagnose(args: Args) -> None:
 
 
 def main() -> None:
+    configure_process()  # before mujoco and numpy's BLAS are imported
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # checkpoints are local folders: no Hub lookups
     args = tyro.cli(Args)
     if args.diagnose is not None:
         diagnose(args)

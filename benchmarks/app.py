@@ -20,17 +20,12 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-# This file is benchmarks/app.py: keep its folder off sys.path so `app` is the package, not us.
-sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+from sct_core.process_env import configure_process
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the headless client
-from headless import open_page  # noqa: E402
-
-from app.main import AppConfig, serve  # noqa: E402
-from app.session import Session  # noqa: E402
-from sct_core.config import TUNABLES  # noqa: E402
-from sct_core.stack import RunSpec  # noqa: E402
+if TYPE_CHECKING:
+    from app.session import Session
 
 # The page notes when a key reaches it (capture phase: before the slider's own handler).
 KEYDOWN_CLOCK = "document.addEventListener('keydown', () => { window.__keydown = Date.now(); }, true)"
@@ -40,6 +35,15 @@ MEASURES = {
     "effect": "browser keydown -> first StepRecord with it",
     "server": "server-side slider callback -> first StepRecord with it",
 }
+
+
+def use_repo_paths() -> None:
+    """Run as `python benchmarks/app.py`, this file's folder is sys.path[0], where `import app`
+    would find this file instead of the `app` package: drop it. Put tests/ on for the headless
+    client (`tests/headless.py`). Called from main, before anything imports `app`."""
+    here = Path(__file__).resolve().parent
+    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != here]
+    sys.path.insert(0, str(here.parent / "tests"))
 
 
 def play_for(session: Session, seconds: float) -> tuple[int, float]:
@@ -98,6 +102,8 @@ def slider_latency(session: Session, page, repeats: int, scene_hz: float) -> dic
     clock as `time.time()`), the new value in the session config, the first StepRecord carrying it,
     and the start of Playwright's press() (what a user feels: it includes the wait for a busy
     renderer to take the key at all)."""
+    from sct_core.config import TUNABLES
+
     session.view.set_scene_hz(scene_hz)
     # sliders in page order: the timeline, then the knobs tab's
     slider = page.get_by_role("slider").nth(1 + list(TUNABLES).index("quality_threshold"))
@@ -137,6 +143,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--scene-hz", type=float, nargs="+", default=[1.0, 2.0, 10.0])
     args = parser.parse_args()
+    configure_process()  # before mujoco and numpy's BLAS are imported
+    use_repo_paths()
+    from headless import open_page
+
+    from app.main import AppConfig, serve
+    from sct_core.stack import RunSpec
+
     default_hz = AppConfig.scene_hz
     with tempfile.TemporaryDirectory() as tmp:
         run = RunSpec(memory=Path(tmp) / "memory.npz", record_dir=Path(tmp) / "rec", warmup_episodes=2)

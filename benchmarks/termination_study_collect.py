@@ -17,28 +17,22 @@ writes quality-threshold traces instead (`--quality`).
 
 from __future__ import annotations
 
-import os
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("MUJOCO_GL", "egl")
+import tyro
 
-import dataclasses  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
+from sct_core.process_env import configure_process
 
-import numpy as np  # noqa: E402
-import tyro  # noqa: E402
+if TYPE_CHECKING:
+    import numpy as np
 
-from sct_core.config import SCTConfig, with_modules  # noqa: E402
-from sct_core.controller import SCTController  # noqa: E402
-from sct_core.envs.tabletop import TabletopEnv  # noqa: E402
-from sct_core.evaluation.traces import TraceRecorder, write_traces  # noqa: E402
-from sct_core.features import features_for  # noqa: E402
-from sct_core.memory import ExperienceMemory  # noqa: E402
-from sct_core.policies.factory import make_policy  # noqa: E402
-from sct_core.runner import Episode  # noqa: E402
-from sct_core.termination import Preprocess  # noqa: E402
+    from sct_core.runner import Episode
+    from sct_core.stack import RunSpec
+    from sct_core.termination import Preprocess
 
 
 @dataclass(frozen=True)
@@ -61,11 +55,15 @@ class Frames:
         self.reset: np.ndarray | None = None
 
     def on_episode_start(self, meta, *args) -> None:
+        import numpy as np
+
         self.frames = []
         initial = getattr(meta, "initial", None)
         self.reset = None if initial is None else self.prep(initial.images[self.camera]).astype(np.float16)
 
     def on_step(self, record) -> None:
+        import numpy as np
+
         self.frames.append(self.prep(record.images[self.camera]).astype(np.float16))
 
     def on_episode_end(self, result) -> None:
@@ -73,73 +71,82 @@ class Frames:
 
 
 def main() -> None:
+    configure_process()  # before mujoco and numpy's BLAS are imported
     args = tyro.cli(Args)
+    from sct_core.config import SCTConfig
+    from sct_core.stack import RunSpec
+
     args.out.mkdir(parents=True, exist_ok=True)
-    base = with_modules(SCTConfig(), "c")
-    prep = Preprocess(base.termination_size, base.termination_grayscale)
     for suite in args.suites:
+        spec = RunSpec(suite=suite, image_size=args.image_size, cameras=("agentview",), record="none")
         if args.quality:
-            _quality_run(suite, args)
-            continue
-        t0 = time.perf_counter()
-        env = TabletopEnv(suite, image_size=args.image_size, cameras=("agentview",))
-        pol = make_policy("scripted", env.action_spec)
-        rec = TraceRecorder()
-        store: dict[str, list] = {k: [] for k in ("kind", "task", "init", "step", "goal", "frame")}
-        resets: dict[str, list] = {"task": [], "frame": []}
-        for task in env.tasks():
+            sct = dataclasses.replace(SCTConfig(), tau=1.0)
+            _quality_run(spec.replace(modules="ab", protocol="self-stop", sct=sct), args)
+        else:
+            _study_run(spec.replace(modules="c"), args)
+
+
+def _study_run(spec: RunSpec, args: Args) -> None:
+    """Per task: warm-up episodes fill a memory, then self-stop episodes with tau 1.0 against it;
+    traces, frames and reset frames of the suite written to `<suite>.parquet` / `<suite>.npz`."""
+    import numpy as np
+
+    from sct_core.evaluation.traces import TraceRecorder, write_traces
+    from sct_core.memory import ExperienceMemory
+    from sct_core.stack import build_stack
+    from sct_core.termination import Preprocess
+
+    t0 = time.perf_counter()
+    base = spec.controller_config()
+    prep = Preprocess(base.termination_size, base.termination_grayscale)
+    rec = TraceRecorder()
+    store: dict[str, list] = {k: [] for k in ("kind", "task", "init", "step", "goal", "frame")}
+    resets: dict[str, list] = {"task": [], "frame": []}
+    with build_stack(spec) as stack:
+        for task in stack.tasks():
             memory = ExperienceMemory()
             for init in (49, 48):
                 frames = Frames(base.termination_camera, prep)
-                ctrl = SCTController(base, ExperienceMemory(), features_for(pol, base), env.action_spec)
-                ep = Episode(env, pol, ctrl, task.task_id, init, seed=init, observers=[frames])
+                ctrl = stack.new_controller(base, ExperienceMemory())
+                ep = stack.episode(task.task_id, init, init, controller=ctrl, observers=[frames])
                 ep.run()
                 memory.merge(ep.memory_delta())
                 _keep(store, "warmup", task.task_id, init, ep, frames)
                 if frames.reset is not None:
                     resets["task"].append(task.task_id)
                     resets["frame"].append(frames.reset)
-            cfg = dataclasses.replace(base, tau=1.0)
+            ctrl_cfg = dataclasses.replace(base, tau=1.0)
             for init in range(args.episodes_per_task):
                 frames = Frames(base.termination_camera, prep)
-                ctrl = SCTController(cfg, memory, features_for(pol, cfg), env.action_spec)
-                ep = Episode(
-                    env,
-                    pol,
-                    ctrl,
-                    task.task_id,
-                    init,
-                    seed=init,
-                    protocol="self-stop",
-                    observers=[rec, frames],
+                ctrl = stack.new_controller(ctrl_cfg, memory)
+                ep = stack.episode(
+                    task.task_id, init, init, controller=ctrl, protocol="self-stop", observers=[rec, frames]
                 )
                 ep.run()
                 _keep(store, "eval", task.task_id, init, ep, frames)
-            print(f"{suite} task {task.task_id} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-        write_traces(args.out / f"{suite}.parquet", rec.episodes)
-        np.savez(
-            args.out / f"{suite}.npz",
-            **{k: np.asarray(v) for k, v in store.items()},
-            reset_task=np.asarray(resets["task"]),
-            reset_frame=np.asarray(resets["frame"]),
-        )
-        env.close()
+            print(f"{spec.suite} task {task.task_id} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    write_traces(args.out / f"{spec.suite}.parquet", rec.episodes)
+    np.savez(
+        args.out / f"{spec.suite}.npz",
+        **{k: np.asarray(v) for k, v in store.items()},
+        reset_task=np.asarray(resets["task"]),
+        reset_frame=np.asarray(resets["frame"]),
+    )
 
 
-def _quality_run(suite: str, args: Args) -> None:
-    env = TabletopEnv(suite, image_size=args.image_size, cameras=("agentview",))
-    pol = make_policy("scripted", env.action_spec)
-    cfg = dataclasses.replace(with_modules(SCTConfig(), "ab"), tau=1.0)
+def _quality_run(spec: RunSpec, args: Args) -> None:
+    from sct_core.evaluation.traces import TraceRecorder, write_traces
+    from sct_core.memory import ExperienceMemory
+    from sct_core.stack import build_stack
+
     rec = TraceRecorder()
-    for task in env.tasks():
-        for init in range(args.episodes_per_task):
-            ctrl = SCTController(cfg, ExperienceMemory(), features_for(pol, cfg), env.action_spec)
-            Episode(
-                env, pol, ctrl, task.task_id, init, seed=init, protocol="self-stop", observers=[rec]
-            ).run()
-    write_traces(args.out / f"{suite}-ab.parquet", rec.episodes)
-    print(f"{suite}: {len(rec.episodes)} quality episodes", flush=True)
-    env.close()
+    with build_stack(spec) as stack:
+        for task in stack.tasks():
+            for init in range(args.episodes_per_task):
+                ctrl = stack.new_controller(spec.controller_config(), ExperienceMemory())
+                stack.episode(task.task_id, init, init, controller=ctrl, observers=[rec]).run()
+    write_traces(args.out / f"{spec.suite}-ab.parquet", rec.episodes)
+    print(f"{spec.suite}: {len(rec.episodes)} quality episodes", flush=True)
 
 
 def _keep(store: dict, kind: str, task: int, init: int, ep: Episode, frames: Frames) -> None:

@@ -19,7 +19,7 @@ from app.from_eval import check_folder, eval_settings
 from app.layout import build_page
 from app.session import EpisodeChoice, Session, SessionOptions
 from app.view import SCENE_HZ, AppView
-from sct_core.envs.factory import make_env, suites_for
+from sct_core.envs.factory import suites_for
 from sct_core.evaluation.traces import load_traces
 from sct_core.memory import ExperienceMemory, MemoryFileError
 from sct_core.preflight import (
@@ -32,7 +32,7 @@ from sct_core.preflight import (
     check_window,
     exposure_warning,
 )
-from sct_core.stack import RunSpec, default_memory_path
+from sct_core.stack import RunSpec, default_memory_path, suite_tasks
 
 APP_WARMUP_EPISODES = 4
 
@@ -127,11 +127,7 @@ def check_start(cfg: AppConfig, prog: str) -> str | None:
     the memory file (`--memory-reset` moves it aside), the port. Returns why the remote policy
     server cannot be reached (the app still starts and shows it), else None."""
     run = cfg.run
-    env = make_env(run.env, run.suite, cameras=())
-    try:
-        task = check_choice(env.tasks(), cfg.task, cfg.init_state)
-    finally:
-        env.close()
+    task = check_choice(suite_tasks(run.env, run.suite), cfg.task, cfg.init_state)
     check_window(run.sct, [task], run.max_steps)
     check_cameras(run.env_cameras(), run.sct)
     check_port_free(cfg.host, cfg.port)  # before --memory-reset moves anything

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from sct_core.config import SCTConfig, modules_name
-from sct_core.controller import SCTController
 from sct_core.envs.base import Observation, SnapshotUnsupported
 from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
@@ -193,7 +192,9 @@ def fork_episode(
     features = parent.controller.features
     if _feature_settings(state["config"]) != _feature_settings(snapshot.controller_state["config"]):
         features = features_for(parent.policy, state["config"])  # e.g. another feature camera
-    controller = SCTController(state["config"], state["memory"], features, state["spec"])
+    from sct_core.stack import new_controller  # stack imports the runner, which imports this
+
+    controller = new_controller(state["config"], state["memory"], features, state["spec"])
     parent._forks += 1
     child = Episode(
         parent.env,

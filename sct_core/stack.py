@@ -21,7 +21,7 @@ import tyro
 
 from sct_core.config import MODULES, SCTConfig, with_modules
 from sct_core.controller import SCTController
-from sct_core.envs.base import Env, TaskSpec
+from sct_core.envs.base import ActionSpec, Env, TaskSpec
 from sct_core.envs.factory import canonical_suite, make_env, suites_for
 from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
@@ -152,6 +152,16 @@ def load_memory(path: Path | None) -> tuple[ExperienceMemory, str]:
     return ExperienceMemory.load(path), f"loaded {path}"
 
 
+def suite_tasks(env_name: str, suite: str) -> list[TaskSpec]:
+    """The tasks of a suite, read from an env built without cameras and closed again (for
+    validating a choice before anything runs)."""
+    env = make_env(env_name, suite, cameras=())
+    try:
+        return env.tasks()
+    finally:
+        env.close()
+
+
 def build_policy(spec: RunSpec, env: Env) -> Policy:
     from sct_core.policies.factory import make_policy
 
@@ -190,7 +200,7 @@ class Stack:
         """Another controller over this stack's policy (e.g. a bare one for warm-up), with the
         feature extractor `config` asks for."""
         memory = self.memory if memory is None else memory
-        return new_controller(config, memory, features_for(self.policy, config), self.env)
+        return new_controller(config, memory, features_for(self.policy, config), self.env.action_spec)
 
     def episode(
         self,
@@ -235,9 +245,10 @@ class Stack:
 
 
 def new_controller(
-    config: SCTConfig, memory: ExperienceMemory, features: FeatureExtractor, env: Env
+    config: SCTConfig, memory: ExperienceMemory, features: FeatureExtractor, action_spec: ActionSpec
 ) -> SCTController:
-    return SCTController(config, memory, features, env.action_spec)
+    """The one constructor of controllers outside `controller.py` (stacks, warm-ups, forks)."""
+    return SCTController(config, memory, features, action_spec)
 
 
 def build_stack(spec: RunSpec, memory: ExperienceMemory | None = None, env: Env | None = None) -> Stack:
@@ -253,7 +264,7 @@ def build_stack(spec: RunSpec, memory: ExperienceMemory | None = None, env: Env 
         features = features_for(policy, cfg)
         if memory is None:
             memory, _ = load_memory(spec.memory)
-        controller = new_controller(cfg, memory, features, env)
+        controller = new_controller(cfg, memory, features, env.action_spec)
         recorder = build_recorder(spec)
     except BaseException:
         if own_env:

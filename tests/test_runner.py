@@ -29,7 +29,7 @@ def env():
 
 def controller(env, policy, memory=None, modules="all", **changes) -> SCTController:
     cfg = dataclasses.replace(with_modules(SCTConfig(), modules), **changes)
-    return new_controller(cfg, memory or ExperienceMemory(), features_for(policy, cfg), env)
+    return new_controller(cfg, memory or ExperienceMemory(), features_for(policy, cfg), env.action_spec)
 
 
 def expert(env):

@@ -22,7 +22,6 @@ from tqdm import tqdm
 from sct_core.atomic import atomic_write_text
 from sct_core.config import TUNABLES, SCTConfig, config_to_dict, get_path, replace_path, with_modules
 from sct_core.envs.base import TaskSpec
-from sct_core.envs.factory import make_env
 from sct_core.evaluation.controls import control_names, control_rows, random_stop_pass
 from sct_core.evaluation.counterfactual import (
     counterfactual_stats,
@@ -55,7 +54,7 @@ from sct_core.preflight import (
     check_writable,
 )
 from sct_core.runner import episode_seed
-from sct_core.stack import RunSpec
+from sct_core.stack import RunSpec, suite_tasks
 from sct_core.warmup import WARMUP_PROTOCOL, bare_config, warmup_states
 
 
@@ -128,11 +127,7 @@ def _tasks_of(cfg: EvalConfig) -> list[tuple[str, list[TaskSpec]]]:
     """(suite, selected tasks) per suite; an env is built only to read the task lists."""
     per_suite = []
     for suite in cfg.run.suites():
-        env = make_env(cfg.run.env, suite, cameras=())
-        try:
-            all_tasks = env.tasks()
-        finally:
-            env.close()
+        all_tasks = suite_tasks(cfg.run.env, suite)
         tasks = [t for t in all_tasks if not cfg.tasks or t.task_id in cfg.tasks]
         if not tasks:
             known = ", ".join(str(t.task_id) for t in all_tasks)

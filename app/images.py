@@ -105,6 +105,12 @@ class ImagesView:
         )
         self.caption = server.gui.add_markdown(match_lines(None))
         self._camera_frame: np.ndarray | None = None
+        self._last: tuple = (None, ("not checking", "no check at this step"))
+
+    def show_overlay(self, frame: np.ndarray | None) -> None:
+        """Redraw the picture with `frame` (e.g. the saliency overlay) as its camera tile."""
+        diag, reason = self._last
+        self.image.image = composite(frame if frame is not None else self._camera_frame, diag, reason[0])
 
     def update(
         self,
@@ -116,6 +122,7 @@ class ImagesView:
         if frame is None and images:  # a policy/env without that camera: show the first one
             frame = next(iter(images.values()))
         self._camera_frame = frame
+        self._last = (diag, reason)
         self.image.image = composite(frame, diag, reason[0])
         self.caption.content = match_lines(diag, reason[1])
 

@@ -14,6 +14,7 @@ from app.gauges import GaugesView
 from app.images import ImagesView
 from app.panels import Controls, EpisodePanel, KnobsPanel, MemoryPanel, RecordingPanel, TimelinePanel
 from app.plots import PlotsView
+from app.saliency import saliency_controls
 from app.tune_tab import TuneTab
 from sct_core.config import SCTConfig
 
@@ -62,6 +63,7 @@ class Page:
     would_stop: viser.GuiMarkdownHandle  # where the current tau / min steps would have stopped the run
     evaluated: EvaluatedPanel | None = None  # `--from DIR`: the eval folder's episodes
     tune: TuneTab | None = None  # `--tune-from DIR`: the batch's stop curves
+    saliency: tuple = ()  # the saliency checkbox and its action-dimension dropdown
 
 
 def build_page(
@@ -88,6 +90,7 @@ def build_page(
     tabs = gui.add_tab_group()
     with tabs.add_tab("Episode", viser.Icon.PLAYER_PLAY):
         episode = EpisodePanel(server, controls, suites, suite)
+        saliency = saliency_controls(server, controls)
     evaluated = None
     if from_dir is not None:  # after Episode, so Play / Step show first
         with tabs.add_tab("Evaluated episodes", viser.Icon.LIST):
@@ -119,4 +122,5 @@ def build_page(
         would_stop,
         evaluated,
         tune,
+        saliency,
     )

@@ -23,6 +23,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from app.from_eval import ReplayCheck
+from app.saliency import SaliencyOverlay, unsupported
 from app.view import AppView
 from sct_core.config import (
     TUNABLES,
@@ -114,6 +115,7 @@ class Session:
         self.replay_of: tuple[Path, str, str] | None = None
         self.speed = 20.0  # steps per second; 0 = as fast as possible
         self.steps_run = 0
+        self.saliency = SaliencyOverlay()
         self._lock = threading.RLock()
         self._jobs: queue.Queue[Callable[[], None]] = queue.Queue()
         self._closed = threading.Event()
@@ -187,9 +189,12 @@ class Session:
             if self.episode.done:
                 self.view.show_note("The episode has ended: Step does nothing; press Reset, Re-run or Play.")
                 return None
+            acted_on = self.episode.obs
             record = self.episode.step()
             self.steps_run += 1
             self._snapshot()
+            if self.saliency.on:
+                self._show_saliency(acted_on, force=not self.playing)
             paused_by = self.pause_on & self.view.new_kinds
             if self.episode.done:
                 self._finish()
@@ -274,6 +279,22 @@ class Session:
         note = f"the memory round {line['round']} of row {row} started from (the re-simulated episode's)"
         self.view.show_memory(replay.episode.controller.memory, key, folder, note)
         return replay.episode
+
+    def set_saliency(self, on: bool, dim: int) -> None:
+        """Saliency overlay on/off and its action dimension (local torch policies only)."""
+        reason = unsupported(self.stack.policy) if on and self.stack is not None else None
+        self.saliency.on, self.saliency.dim = on and reason is None, int(dim)
+        if reason:
+            self.view.show_note(reason)
+        self._submit(lambda: self._show_saliency(self.episode.obs if self.episode else None, force=True))
+
+    def _show_saliency(self, obs, force: bool) -> None:
+        if not self.saliency.on:
+            self.view.show_saliency(None)
+            return
+        frame = self.saliency.compute(self.stack.policy, obs, self.view.camera, force=force)
+        if frame is not None:
+            self.view.show_saliency(frame)
 
     def set_param(self, path: str, value: object) -> SCTConfig:
         """Change one SCT knob (dotted config path); the controller uses it from the next step."""

@@ -419,6 +419,15 @@ class AppView:
         outcome = outcome_line(self.result) + "  \n" if self.result is not None else ""
         self.page.outcome.content = f"{outcome}_{text}_"
 
+    @property
+    def camera(self) -> str:
+        """The camera the page shows (and saliency explains)."""
+        return self.page.images.camera
+
+    def show_saliency(self, frame) -> None:
+        """The camera tile with the saliency overlay (None: the plain camera frame again)."""
+        self.page.images.show_overlay(frame)
+
     def show_error(self, message: str) -> None:
         self.page.outcome.content = f"**error:** {message}"
 

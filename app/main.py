@@ -188,11 +188,13 @@ def main(argv: list[str], prog: str) -> int:
         with serve(cfg) as (session, url):
             if not started(cfg, session, unreachable, prog):
                 return 2
-            print(f"vla-sct app: open {url}  (Ctrl+C to quit)", flush=True)
-            with contextlib.suppress(KeyboardInterrupt):
+            with contextlib.suppress(KeyboardInterrupt):  # Ctrl+C as soon as the URL shows
+                print(f"vla-sct app: open {url}  (Ctrl+C to quit)", flush=True)
                 while True:
                     time.sleep(1.0)
     except SetupError as exc:  # the port was taken while the page started
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl+C while the page starts or closes: quit without a traceback
+        return 130
     return 0

@@ -440,6 +440,13 @@ def _app(*args: str, env: dict | None = None, timeout: float = 120) -> subproces
     )
 
 
+def _default_sigint() -> None:
+    # A test run started in the background (nohup, `cmd &` without job control) ignores SIGINT,
+    # and a child inherits that: Python then installs no KeyboardInterrupt handler, so Ctrl+C
+    # would never reach the app. Give the child the default, as an interactive shell would.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 class RunningApp:
     """`vla-sct app` in a subprocess, up once it prints its URL; stopped with Ctrl+C (SIGINT)."""
 
@@ -451,6 +458,7 @@ class RunningApp:
             text=True,
             env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})},
             cwd=REPO,
+            preexec_fn=_default_sigint,
         )
         self.url = None
         try:

@@ -313,6 +313,7 @@ def test_a_signal_stops_the_workers_and_the_run_resumes(tmp_path, signum, backen
         text=True,
         env=env,
         cwd=REPO,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.default_int_handler),  # see test_recovery
     )
     jsonl, deadline, workers = out / "episodes.jsonl", time.time() + 240, set()
     while time.time() < deadline and proc.poll() is None:

@@ -99,8 +99,12 @@ def main() -> None:
 
     sct = dataclasses.replace(SCTConfig(), quality_threshold=1.0, tau=1.0)
     spec = RunSpec(
-        suite=args.suite, cameras=("agentview", "wrist"), protocol="self-stop", max_steps=args.max_steps,
-        record="none", sct=sct,
+        suite=args.suite,
+        cameras=("agentview", "wrist"),
+        protocol="self-stop",
+        max_steps=args.max_steps,
+        record="none",
+        sct=sct,
     )
     stack = stack_for(spec)
     key = stack.task(args.task).key

@@ -193,8 +193,6 @@ class Session:
             record = self.episode.step()
             self.steps_run += 1
             self._snapshot()
-            if self.saliency.on:
-                self._show_saliency(acted_on, force=not self.playing)
             paused_by = self.pause_on & self.view.new_kinds
             if self.episode.done:
                 self._finish()
@@ -206,6 +204,8 @@ class Session:
                 )
             elif not self.playing:
                 self.view.flush(plots=True)  # a single step is always shown at once
+            if self.saliency.on:  # after the view drew the step, so the overlay is what stays
+                self._show_saliency(acted_on, force=not self.playing)
             return record
 
     @on_worker

@@ -8,6 +8,7 @@ Set VLA_SCT_SCREENSHOT=docs/app.png to refresh the README picture."""
 from __future__ import annotations
 
 import io
+import re
 import os
 import time
 from pathlib import Path
@@ -122,9 +123,9 @@ def test_page_steps_explains_and_keeps_keys_in_the_panel(app):
             lambda: abs(session.config.quality_threshold - 0.72) < 1e-9, timeout=120, what="q to reach Python"
         )
         expect(page.get_by_text("/ 0.720", exact=False).first).to_be_visible(timeout=SLOW_MS)
-        expect(page.get_by_text("knob quality threshold 0.73 -> 0.72", exact=False).first).to_be_visible(
-            timeout=SLOW_MS
-        )
+        # three presses may reach Python as two or three updates: the last line ends at 0.72
+        last_knob = re.compile(r"knob quality threshold 0\.7[345] -> 0\.72")
+        expect(page.get_by_text(last_knob).first).to_be_visible(timeout=SLOW_MS)
         # ... and the arrow keys moved the slider only: hold one down, the camera stays
         page.keyboard.down("ArrowLeft")
         time.sleep(1.5)

@@ -8,8 +8,8 @@ Set VLA_SCT_SCREENSHOT=docs/app.png to refresh the README picture."""
 from __future__ import annotations
 
 import io
-import re
 import os
+import re
 import time
 from pathlib import Path
 

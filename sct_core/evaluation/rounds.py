@@ -170,10 +170,13 @@ class InlineBackend:
 
 def _share_cores(workers: int) -> None:
     """Environment for worker processes, read at their start: one-threaded BLAS (the mat-vecs are
-    small), and Mesa llvmpipe's rasteriser threads split between the workers so that W renderers
-    do not each spread over every core."""
+    small), and Mesa llvmpipe's rasteriser threads and torch's intra-op threads split between the
+    workers so that W renderers and W policies do not each spread over every core (a torch policy
+    with default threads: 33 s against 20 s for 8 tiny-VLA episodes on 2 workers, 2 cores)."""
+    share = str(max(1, (os.cpu_count() or 1) // workers))
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    os.environ.setdefault("LP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
+    os.environ.setdefault("LP_NUM_THREADS", share)
+    os.environ.setdefault("OMP_NUM_THREADS", share)
 
 
 def _ignore_sigint() -> None:
@@ -254,6 +257,7 @@ _FORWARD_ENV = (
     "TRANSFORMERS_OFFLINE",
     "OPENBLAS_NUM_THREADS",
     "LP_NUM_THREADS",
+    "OMP_NUM_THREADS",
 )
 
 

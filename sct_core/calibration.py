@@ -46,7 +46,10 @@ class CalibrationArgs:
     tasks_per_suite: int | None = None
     """first N tasks of each suite (None: all)"""
     init_states: int = 3
-    """initial states per task (0..N-1)"""
+    """initial states per task (first-state .. first-state + N - 1)"""
+    first_state: int = 0
+    """first initial state rolled out: calibrate on states disjoint from the ones an evaluation then
+    scores (e.g. --first-state 40 --init-states 10, evaluate on 0-9)"""
     window: int = 24
     """evaluation window in control steps (poses, reset pose included), as the controller's default"""
     threshold: float = 0.75
@@ -64,6 +67,12 @@ class CalibrationArgs:
         if self.tasks_per_suite is not None:
             check_positive_int("tasks_per_suite", self.tasks_per_suite)
         check_positive_int("init_states", self.init_states)
+        if (
+            isinstance(self.first_state, bool)
+            or not isinstance(self.first_state, int)
+            or self.first_state < 0
+        ):
+            raise ValueError(f"first_state must be an integer >= 0, got {self.first_state!r}")
         if check_positive_int("window", self.window) < 4:
             raise ValueError(f"window must be >= 4 poses (jerk needs 4), got {self.window}")
         check_unit_interval("threshold", self.threshold)
@@ -105,9 +114,10 @@ def check_against_benchmark(args: CalibrationArgs) -> None:
         raise ValueError(f"--suites: unknown suite {unknown[0]!r}; choose from {', '.join(known)}")
     defs = [get_suite(s) for s in args.suites]
     states = min(d.num_init_states for d in defs)
-    if args.init_states > states:
+    if args.first_state + args.init_states > states:
         raise ValueError(
-            f"--init-states must be in 1..{states} (initial states per task), got {args.init_states}"
+            f"--first-state + --init-states must be at most {states} (initial states per task),"
+            f" got {args.first_state} + {args.init_states}"
         )
     tasks = min(len(d.tasks) for d in defs)
     if args.tasks_per_suite is not None and args.tasks_per_suite > tasks:
@@ -130,7 +140,12 @@ def collect(args: CalibrationArgs) -> list[WindowSample]:
         env = make_env("embedded", suite, image_size=args.image_size, cameras=("agentview",))
         try:
             tasks = env.tasks()[: args.tasks_per_suite]
-            jobs = [(t, s, k) for t in tasks for s in range(args.init_states) for k in kinds]
+            jobs = [
+                (t, s, k)
+                for t in tasks
+                for s in range(args.first_state, args.first_state + args.init_states)
+                for k in kinds
+            ]
             for task, state, kind in tqdm(jobs, desc=f"calibrate {suite}", unit="window"):
                 policy = ScriptedPolicy(env.action_spec, kinds[kind])
                 pos, quat = rollout_window(env, policy, task, state, args.seed + state, args.window)

@@ -98,6 +98,17 @@ def test_args_validation():
         CalibrationArgs(init_states=0)
     with pytest.raises(ValueError, match="threshold"):
         CalibrationArgs(threshold=2.0)
+    with pytest.raises(ValueError, match="first_state"):
+        CalibrationArgs(first_state=-1)
+
+
+def test_first_state_selects_disjoint_initial_states():
+    from sct_core.calibration import check_against_benchmark, collect
+
+    samples = collect(CalibrationArgs(suites=("spatial",), tasks_per_suite=1, init_states=2, first_state=48))
+    assert sorted({s.init_state for s in samples}) == [48, 49]
+    with pytest.raises(ValueError, match="at most 50"):
+        check_against_benchmark(CalibrationArgs(suites=("spatial",), init_states=2, first_state=49))
 
 
 # --- on the embedded benchmark ------------------------------------------------------------------

@@ -133,6 +133,16 @@ def test_killed_run_resumes_without_loss(reference, tmp_path):
     assert not list((out / "pending").glob("*.npz"))
 
 
+def test_first_state_evaluates_later_states_and_warms_up_below_them(tmp_path):
+    out = tmp_path / "late"
+    argv = [*SMALL, "--modules", "none", "--first-state", "48", "--episodes-per-task", "2"]
+    assert eval_main([*argv, "--warmup-episodes", "1", "--out", str(out)]) == 0
+    rows = ResultsStore(out).read_episodes()
+    assert sorted(e["init_state"] for e in rows if e["row"] == "none") == [48, 49]
+    assert [e["init_state"] for e in rows if e["row"] == "warmup"] == [47]
+    assert json.loads((out / "summary.json").read_text())["first_state"] == 48
+
+
 def test_sweep_plot_and_table(tmp_path):
     out = tmp_path / "sweep"
     argv = [*SMALL, "--episodes-per-task", "2", "--warmup-episodes", "0", "--out", str(out)]
@@ -156,6 +166,8 @@ def test_cli_errors_name_the_argument(tmp_path, capsys):
     assert exit_.value.code == 2 and "unknown suite 'kitchen' for --env embedded" in capsys.readouterr().err
     assert eval_main([*SMALL, "--episodes-per-task", "50", "--out", str(tmp_path)]) == 2
     assert "exceeds the 50 initial states" in capsys.readouterr().err
+    assert eval_main([*SMALL, "--first-state", "45", "--episodes-per-task", "6", "--out", str(tmp_path)]) == 2
+    assert "--first-state 45 + --episodes-per-task 6 exceeds the 50 initial states" in capsys.readouterr().err
     assert sweep_main(["--param", "alfa", "--values", "1", "--out", str(tmp_path)]) == 2
     assert "unknown config field 'alfa'" in capsys.readouterr().err
     assert resolve_param("alpha") == "perturbation.alpha" and resolve_param("tau") == "tau"

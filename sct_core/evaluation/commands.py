@@ -71,6 +71,9 @@ class EvalConfig:
     """Task ids to evaluate (default: every task of the suite)."""
     episodes_per_task: int = 5
     """Initial states per task (states 0..N-1 in the task's stored order, as LIBERO's protocol)."""
+    first_state: int = 0
+    """First evaluated initial state (states first..first+N-1): a run on states disjoint from a
+    later evaluation's, e.g. traces to tune tau on (--first-state 40)."""
     workers: int = 1
     """Parallel episode workers (results do not depend on it)."""
     backend: Literal["local", "ray"] = "local"
@@ -105,6 +108,12 @@ class EvalConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.fail_fast < 0:
             raise ValueError(f"--fail-fast must be >= 0, got {self.fail_fast}")
+        if self.first_state < 0:
+            raise ValueError(f"--first-state must be >= 0, got {self.first_state}")
+
+    def states(self) -> range:
+        """The evaluated initial states of every task."""
+        return range(self.first_state, self.first_state + self.episodes_per_task)
 
 
 def _sweep_run() -> RunSpec:
@@ -182,14 +191,19 @@ def _eval_inits(cfg: EvalConfig):
                 f"--episodes-per-task {cfg.episodes_per_task} + --warmup-episodes {cfg.run.warmup_episodes} "
                 f"exceeds the {task.num_init_states} initial states of {task.suite}/{task.task_id}"
             )
-        return list(range(cfg.episodes_per_task))
+        if cfg.states().stop > task.num_init_states:
+            raise ValueError(
+                f"--first-state {cfg.first_state} + --episodes-per-task {cfg.episodes_per_task} "
+                f"exceeds the {task.num_init_states} initial states of {task.suite}/{task.task_id}"
+            )
+        return list(cfg.states())
 
     return inits
 
 
 def _warmup_inits(cfg: EvalConfig):
-    # sct_core.warmup's rule: from the last stored state down, disjoint from the evaluated 0..N-1
-    return lambda task: warmup_states(task, cfg.run.warmup_episodes, exclude=range(cfg.episodes_per_task))
+    # sct_core.warmup's rule: from the last stored state down, disjoint from the evaluated ones
+    return lambda task: warmup_states(task, cfg.run.warmup_episodes, exclude=cfg.states())
 
 
 def _copy(memory: ExperienceMemory) -> ExperienceMemory:
@@ -343,6 +357,7 @@ def _write_outputs(cfg: EvalConfig, argv: list[str], prog: str, episodes, stats,
             "protocol": cfg.run.protocol,
             "policy": cfg.run.policy.name,
             "episodes_per_task": cfg.episodes_per_task,
+            "first_state": cfg.first_state,
             "warmup_episodes_per_task": cfg.run.warmup_episodes,
             "round_size": cfg.round_size,
             "frozen_memory": cfg.frozen_memory,

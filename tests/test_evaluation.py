@@ -233,6 +233,12 @@ def test_aggregate_counts_and_speedups():
     long_line = next(line for line in detail.splitlines() if line.startswith("| long | baseline |"))
     assert long_line.startswith("| long | baseline | no | no | 0 | - [0.0, 100.0] | - | - |")
     assert long_line.endswith("| 1 |")  # the errors column
+    controls = aggregate(
+        [*eps, _ep("ab-shuffled", "goal", "success", 90), _ep("random-stop", "goal", "failure", 40)]
+    )
+    detail = detail_table(controls)
+    assert "| goal | ab-shuffled | yes, shuffled actions | no | 1 |" in detail
+    assert "| goal | random-stop | no | random stop | 1 |" in detail
 
 
 def test_frozen_memory_is_not_updated_and_loads_back(tmp_path):

@@ -164,16 +164,31 @@ def detail_table(stats: list[RowStats], row_label: str = "modules") -> str:
     for s in sorted(stats, key=lambda s: order.get(s.suite, 99)):
         if s.suite not in order:
             continue
-        ab, c = MODULES.get(s.row, (None, None))
-        mark = {True: "yes", False: "no", None: "-"}
+        ab, c = _module_marks(s.row)
         lines.append(
-            f"| {s.suite} | {_label(s.row)} | {mark[ab]} | {mark[c]} | {s.n} | "
+            f"| {s.suite} | {_label(s.row)} | {ab} | {c} | {s.n} | "
             f"{_pct(s.success_rate)} [{_pct(s.ci_low)}, {_pct(s.ci_high)}] | {_num(s.mean_steps)} | "
             f"{_num(s.mean_wall_s, 2)} | {_num(s.steps_saved)} | {_x(s.speedup_steps)} | "
             f"{_x(s.speedup_wall)} | {_pct(s.gate_rate)} | "
             f"{s.perturbed_steps} | {s.self_stops} | {s.early_stops} | {s.errors} |"
         )
     return "\n".join(lines)
+
+
+# What each control row (sct_core/evaluation/controls.py) switches on, in the A+B and C columns.
+CONTROL_MARKS = {
+    "ab-alpha0": ("yes, alpha 0", "no"),
+    "ab-shuffled": ("yes, shuffled actions", "no"),
+    "random-stop": ("no", "random stop"),
+}
+
+
+def _module_marks(row: str) -> tuple[str, str]:
+    if row in CONTROL_MARKS:
+        return CONTROL_MARKS[row]
+    mark = {True: "yes", False: "no", None: "-"}
+    ab, c = MODULES.get(row, (None, None))
+    return mark[ab], mark[c]
 
 
 def _label(row: str) -> str:

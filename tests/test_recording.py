@@ -18,6 +18,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+import rerun as rr
+import rerun.blueprint as rrb
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -26,9 +28,17 @@ from sct_core.envs.base import ActionSpec, SceneInfo, TaskSpec
 from sct_core.envs.rendering import close_renderer
 from sct_core.recording import EpisodeRecorder, RecorderConfig, decode_jpeg, read_recording
 from sct_core.recording import entities as E
+from sct_core.recording.blueprint import (
+    ACTION_HUES,
+    ACTIONS_KEY,
+    SCORE_VIEWS,
+    SERIES_LABELS,
+    default_blueprint,
+)
 from sct_core.recording.columns import TRANSFORM, ColumnBuffer
 from sct_core.recording.geometry import geom_rgba, primitive_batch, quat_wxyz_to_xyzw, visual_geoms
 from sct_core.recording.meshes import decimate, face_caps
+from sct_core.recording.numbering import outcome_words
 from sct_core.recording.reader import blueprint_views, complete_prefix, open_rrd
 from sct_core.recording.recorder import default_cameras, recording_filename
 from sct_core.recording.replay import viewer_command
@@ -162,6 +172,8 @@ def simulate(env: InlineEnv, n: int, episode_id: str = "ep-unit") -> list[StepRe
 
 
 def make_result(n: int, outcome: str = "failure", episode_id: str = "ep-unit") -> EpisodeResult:
+    """The result of `simulate(env, n)`'s episode: self-stopped at its last (n-th) step, whose
+    action the stop withheld, so n - 1 steps executed, as the runner counts."""
     return EpisodeResult(
         episode_id,
         "inline",
@@ -172,7 +184,7 @@ def make_result(n: int, outcome: str = "failure", episode_id: str = "ep-unit") -
         "first-success",
         "all",
         outcome,
-        n,
+        n - 1,
         True,
         outcome != "success",
         True,
@@ -226,6 +238,53 @@ def test_identity_and_default_layout(recorded):
     assert {("2D", E.camera_entity("front")), ("2D", E.NEAREST_SUCCESS), ("3D", E.WORLD)} <= views
     assert {("TimeSeries", entity) for entity in E.SERIES} <= views  # scores, gate, LWME, actions
     assert ("TextLog", E.EVENTS) in views
+
+
+def _views(container):
+    for item in container.contents:
+        yield from [item] if isinstance(item, rrb.View) else _views(item)
+
+
+def _rgb(lines: rr.SeriesLines) -> list[tuple[int, int, int]]:
+    packed = lines.colors.as_arrow_array().to_pylist()  # 0xRRGGBBAA
+    return [(c >> 24, (c >> 16) & 255, (c >> 8) & 255) for c in packed]
+
+
+def test_no_legend_covers_a_plot_and_every_line_is_keyed():
+    """Rerun draws a plot's legend over its lines, so no plot has one: a score view's name is its
+    colour key (each series with the name of the colour it is drawn in, distinct within the
+    view), and the action plot's key is the text row under it."""
+    views = list(_views(default_blueprint(("front",)).root_container))
+    plots = [v for v in views if isinstance(v, rrb.TimeSeriesView)]
+    assert sorted(str(v.origin) for v in plots) == sorted(E.SERIES)
+    for view in plots:
+        assert view.properties["PlotLegend"].visible.as_arrow_array().to_pylist() == [False], view.name
+        drawn = _rgb(view.visualizer_overrides[str(view.origin)])
+        if view.origin == E.ACTIONS:
+            assert drawn == [rgb for light, dark, _ in ACTION_HUES.values() for rgb in (light, dark)]
+            keyed = [f"{dim} {hue}" for dim, (_, _, hue) in ACTION_HUES.items()]
+            assert all(k in ACTIONS_KEY for k in keyed) and "original light, final dark" in ACTIONS_KEY
+        else:
+            colours = SCORE_VIEWS[view.origin][1]
+            assert drawn == [c.rgb for c in colours] and len({c.name for c in colours}) == len(colours)
+            labels = [SERIES_LABELS.get(s, s.replace("_", " ")) for s in E.SERIES[view.origin]]
+            assert all(f"{label} {c.name}" in view.name for label, c in zip(labels, colours, strict=True))
+    assert len({hue for _, _, hue in ACTION_HUES.values()}) == len(E.ACTION_NAMES)
+    assert any(isinstance(v, rrb.TextDocumentView) and v.origin == E.COLOUR_KEY for v in views)
+
+
+def test_the_file_has_the_layout_without_legends_and_the_colour_key(recorded):
+    path, rec = recorded
+    reader = open_rrd(path)
+    rows = {}  # blueprint entity -> its components' first values
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        values = {n: batch.column(n)[0].as_py() for n in batch.schema.names if ":" in n}  # components
+        rows[str(chunk.entity_path)] = {**rows.get(str(chunk.entity_path), {}), **values}
+    plots = [e for e, v in rows.items() if v.get("ViewBlueprint:class_identifier") == ["TimeSeries"]]
+    assert len(plots) == len(E.SERIES)
+    assert all(rows[f"{e}/PlotLegend"]["PlotLegend:visible"] == [False] for e in plots)
+    assert "TextDocument:text" in rec.components[E.COLOUR_KEY]
 
 
 def test_perturbation_visible_in_the_actions(recorded, records):
@@ -433,7 +492,7 @@ def test_metadata_outcome_and_events(recorded, records):
     assert meta["config"] == {"k": 4, "tau": 0.9} and meta["cameras"] == ["front"]
     assert rec.outcome == dataclasses.asdict(make_result(len(records)))
     expected = [(r.step, text) for r in records for text in r.events] + [
-        (records[-1].step, "episode ended: failure")
+        (records[-1].step, f"episode ended: {outcome_words(dataclasses.asdict(make_result(len(records))))}")
     ]
     assert [(e.step, e.text) for e in rec.events] == expected  # the end event at the last step
     levels = {e.text: e.level for e in rec.events}
@@ -785,7 +844,9 @@ def test_replay_summary_reads_the_file(recorded, capsys):
     assert cli.main(["replay", str(path), "--summary"]) == 0
     out = capsys.readouterr().out
     assert "lift_cube: lift the red cube" in out and "init state 3, seed 11" in out
-    assert "outcome       failure after 14 steps" in out and "14 steps (step 0..13" in out
+    # steps counted from 1 as the app counts: the stop at the 14th step, 13 actions executed
+    assert "outcome       failure self-stopped at step 14, before the goal held (13 actions" in out
+    assert "14 steps (step 1..14" in out and "step   14  WARN   stop issued" in out
     assert "stop issued" in out and "gate opened" in out and "k=4, tau=0.9" in out
     assert "cameras       front (AV1 video)" in out
 

@@ -236,8 +236,8 @@ def test_replay_of_a_truncated_recording_says_where_it_ends(episode_files, tmp_p
     cut.write_bytes(data[: int(len(data) * 0.75)])
     summary = _cli("replay", str(cut), "--summary")
     assert summary.returncode == 0 and "Traceback" not in summary.stderr, summary.stderr
-    assert re.search(r"truncated (after step \d+|before step 0)", summary.stdout), summary.stdout
-    assert "outcome unknown" in summary.stdout and "failure after 14 steps" not in summary.stdout
+    assert re.search(r"truncated (after step \d+|before its first step)", summary.stdout), summary.stdout
+    assert "outcome unknown" in summary.stdout and "self-stopped at step 14" not in summary.stdout
     dry = _cli("replay", str(cut), "--dry-run")
     assert dry.returncode == 1 and "truncated" in dry.stderr and dry.stdout.split()[-1] == str(cut)
 
@@ -246,7 +246,8 @@ def test_replay_of_a_truncated_recording_says_where_it_ends(episode_files, tmp_p
     rec = read_recording(cut)
     assert 0 < rec.num_steps < 14 and list(rec.steps) == list(range(rec.num_steps))
     summary = _cli("replay", str(cut), "--summary")
-    assert f"truncated after step {rec.steps[-1]}, outcome unknown" in summary.stdout, summary.stdout
+    # steps counted from 1 as the app counts: a file of steps 0..k (`StepRecord.step`) ends after step k+1
+    assert f"truncated after step {rec.num_steps}, outcome unknown" in summary.stdout, summary.stdout
     assert f"logged        {rec.num_steps} steps" in summary.stdout
 
     # cut between two messages after its outcome record: the outcome is there, steps are missing
@@ -261,8 +262,10 @@ def test_replay_of_a_truncated_recording_says_where_it_ends(episode_files, tmp_p
             break
     else:
         pytest.fail("no cut between messages keeps the outcome and loses steps")
-    assert f"{rec.num_steps} of the 14 steps it counts" in rec.truncation
-    assert "outcome record says failure after 14 steps" in _cli("replay", str(cut), "--summary").stdout
+    assert f"{rec.num_steps} of its 14 steps" in rec.truncation
+    assert (
+        "outcome record says failure self-stopped at step 14" in _cli("replay", str(cut), "--summary").stdout
+    )
 
     # the whole file is complete
     dry = _cli("replay", str(finished), "--dry-run")

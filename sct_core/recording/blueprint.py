@@ -1,7 +1,15 @@
 """The layout a recording opens in: cameras and the nearest success match, the 3-D scene with
-both end-effector paths, and the score and action time series."""
+both end-effector paths, and the score and action time series.
+
+No plot shows a legend (Rerun draws legends inside the plot, over the lines): each score view's
+name is its colour key ("quality dark blue, threshold light blue"), and the action plot, with
+too many series for a name, has its key in a text row under it (`ACTIONS_KEY`, logged by the
+recorder to `entities.COLOUR_KEY`). Hovering a plot still names the series under the cursor.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
@@ -9,32 +17,88 @@ import rerun.blueprint as rrb
 
 from sct_core.recording import entities as E
 
-# The app's colours (app/scene.py, app/plots.py): executed path blue, bare estimate grey; quality
-# and its threshold one hue (the threshold lighter: Rerun draws no dashes), S_max and τ another.
-EXECUTED = (31, 119, 180)
-BARE = (150, 150, 150)
-QUALITY = ((8, 81, 156), (107, 174, 214))
-TERMINATION = ((214, 39, 40), (252, 146, 114))
-SUB_SCORES = ((158, 202, 225), (161, 217, 155), (188, 189, 220))
-# gate_open, perturbed, stop, goal_holds, gripper opening: the 0/1 flags overlap, so the wider
-# line is drawn under the narrower one and both stay visible
-STATUS = ((214, 39, 40), (255, 127, 14), (20, 20, 20), (44, 160, 44), (150, 150, 150))
-STATUS_WIDTHS = (6.0, 2.5, 2.0, 4.0, 1.5)
+RGB = tuple[int, int, int]
+
+
+@dataclass(frozen=True)
+class Colour:
+    """A series' line: its colour, the colour's name in keys, its width (None: Rerun's)."""
+
+    rgb: RGB
+    name: str
+    width: float | None = None
+
+
+# Each score view: its title and, in `entities.SERIES` order, the line of each series. The app's
+# colours (app/plots.py): quality and its threshold one hue (the threshold lighter: Rerun draws no
+# dashes), S_max and τ another. The 0/1 status flags overlap, so the wider line is drawn under the
+# narrower one and both stay visible. (The paths' colours are `entities.PATH_COLORS`, the app's.)
+SCORE_VIEWS: dict[str, tuple[str, tuple[Colour, ...]]] = {
+    E.SCORES_TRAJECTORY: (
+        "trajectory",
+        (
+            Colour((158, 202, 225), "blue"),
+            Colour((161, 217, 155), "green"),
+            Colour((188, 189, 220), "purple"),
+        ),
+    ),
+    E.SCORES_QUALITY: ("", (Colour((8, 81, 156), "dark blue"), Colour((107, 174, 214), "light blue"))),
+    E.TERMINATION: ("termination", (Colour((214, 39, 40), "red"), Colour((252, 146, 114), "light red"))),
+    E.LWME: ("LWME", (Colour((23, 190, 207), "teal"), Colour((188, 189, 34), "olive"))),
+    E.STATUS: (
+        "status",
+        (
+            Colour((214, 39, 40), "red", 6.0),
+            Colour((255, 127, 14), "orange", 2.5),
+            Colour((20, 20, 20), "black", 2.0),
+            Colour((44, 160, 44), "green", 4.0),
+            Colour((150, 150, 150), "grey", 1.5),
+        ),
+    ),
+}
+# how a key names a series (else its name in `entities.SERIES`, underscores as spaces)
+SERIES_LABELS = {
+    "n_eff": "n_eff",
+    "best_score": "S_max",
+    "gate_open": "gate",
+    "goal_holds": "goal",
+    "gripper_opening": "gripper",
+}
 # per action dimension one hue: the policy's original light, the final (sent) action dark
-ACTION_HUES = (
-    ((158, 202, 225), (31, 119, 180)),
-    ((161, 217, 155), (44, 160, 44)),
-    ((252, 146, 114), (214, 39, 40)),
-    ((188, 189, 220), (117, 107, 177)),
-    ((253, 208, 162), (230, 85, 13)),
-    ((199, 233, 192), (0, 109, 44)),
-    ((200, 200, 200), (60, 60, 60)),
+ACTION_HUES: dict[str, tuple[RGB, RGB, str]] = {
+    "dx": ((158, 202, 225), (31, 119, 180), "blue"),
+    "dy": ((161, 217, 155), (44, 160, 44), "green"),
+    "dz": ((252, 146, 114), (214, 39, 40), "red"),
+    "drx": ((188, 189, 220), (117, 107, 177), "purple"),
+    "dry": ((253, 208, 162), (230, 85, 13), "orange"),
+    "drz": ((196, 156, 148), (140, 86, 75), "brown"),
+    "gripper": ((200, 200, 200), (60, 60, 60), "grey"),
+}
+ACTIONS_KEY = "**original light, final dark**: " + ", ".join(
+    f"{dim} {hue}" for dim, (_, _, hue) in ACTION_HUES.items()
 )
-LEGEND = rrb.PlotLegend(corner=rrb.Corner2D.LeftTop)
+NO_LEGEND = rrb.PlotLegend(visible=False)
 
 
-def _lines(colors, widths=None) -> rr.SeriesLines:
-    return rr.SeriesLines.from_fields(colors=list(colors), widths=None if widths is None else list(widths))
+def score_view_name(entity: str) -> str:
+    """`termination: S_max red, tau light red`: the view's title and its colour key."""
+    title, colours = SCORE_VIEWS[entity]
+    key = ", ".join(
+        f"{SERIES_LABELS.get(s, s.replace('_', ' '))} {c.name}"
+        for s, c in zip(E.SERIES[entity], colours, strict=True)
+    )
+    return f"{title}: {key}" if title else key
+
+
+def _lines(colours: list[Colour]) -> rr.SeriesLines:
+    widths = None if all(c.width is None for c in colours) else [c.width or 1.0 for c in colours]
+    return rr.SeriesLines.from_fields(colors=[c.rgb for c in colours], widths=widths)
+
+
+def _series_view(origin: str, name: str, colours: list[Colour]) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(
+        origin=origin, name=name, plot_legend=NO_LEGEND, overrides={origin: _lines(colours)}
+    )
 
 
 def _whole_past(timeline: str) -> rrb.VisibleTimeRange:
@@ -56,30 +120,23 @@ def default_blueprint(
         name="scene: executed (blue) vs bare policy estimate (grey)",
         time_ranges=[_whole_past(E.STEP), _whole_past(E.SIM_TIME)],
         eye_controls=eye,
-        overrides={
-            E.PATH_EXECUTED: rr.LineStrips3D.from_fields(colors=[EXECUTED]),
-            E.PATH_BARE: rr.LineStrips3D.from_fields(colors=[BARE]),
-        },
+        overrides={e: rr.LineStrips3D.from_fields(colors=[rgb]) for e, rgb in E.PATH_COLORS.items()},
     )
-
-    def series(origin: str, name: str, colors, widths=None) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(
-            origin=origin, name=name, plot_legend=LEGEND, overrides={origin: _lines(colors, widths)}
-        )
-
     scores = rrb.Vertical(
-        series(E.SCORES_TRAJECTORY, "trajectory scores", SUB_SCORES),
-        series(E.SCORES_QUALITY, "quality vs threshold", QUALITY),
-        series(E.TERMINATION, "termination: best score vs tau", TERMINATION),
-        rrb.TimeSeriesView(origin=E.LWME, name="LWME n_eff, support", plot_legend=LEGEND),
-        series(E.STATUS, "gate / perturbed / stop / goal, gripper opening", STATUS, STATUS_WIDTHS),
+        *(_series_view(e, score_view_name(e), list(SCORE_VIEWS[e][1])) for e in SCORE_VIEWS), name="scores"
     )
-    # one plot of all 14 action series (each view costs ~8 KB of blueprint in every file), grouped
-    # by colour: one hue per dimension, original light and final dark; the legend toggles series
-    actions = series(
-        E.ACTIONS,
-        "actions: original (light) vs final (dark) per dimension",
-        [c for pair in ACTION_HUES for c in pair],
+    # one plot of all 14 action series (each view costs ~6 KB of blueprint in every file), grouped
+    # by colour: one hue per dimension, original light and final dark
+    action_lines = [Colour(rgb, "") for light, dark, _ in ACTION_HUES.values() for rgb in (light, dark)]
+    actions = rrb.Vertical(
+        _series_view(
+            E.ACTIONS,
+            "actions: original light vs final dark, one hue per dimension (key below)",
+            action_lines,
+        ),
+        rrb.TextDocumentView(origin=E.COLOUR_KEY, name="colour key", titlebar=False),
+        row_shares=[12, 1],
+        name="actions",
     )
     text = rrb.Tabs(
         rrb.TextLogView(origin=E.EVENTS, name="events"),

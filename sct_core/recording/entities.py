@@ -12,6 +12,7 @@ ACTION_NAMES = ("dx", "dy", "dz", "drx", "dry", "drz", "gripper")
 META = "episode/meta"  # static JSON: task, suite, init state, seed, config, protocol, cameras
 OUTCOME = "episode/outcome"  # static JSON: the EpisodeResult, logged when the episode ends
 OVERVIEW = "episode/overview"  # static markdown for people: meta and outcome at a glance
+COLOUR_KEY = "episode/colour_key"  # static markdown: which colour is which action series
 EVENTS = "events"  # TextLog: gate opened, perturbation applied, stop issued, goal reached, error
 
 CAMERA_ROOT = "camera"  # camera/{name}: JPEG images
@@ -20,7 +21,8 @@ NEAREST_SUCCESS = "termination/nearest_success"  # JPEG of the best-matching suc
 WORLD = "world"
 PATH_EXECUTED = "world/paths/executed"  # one segment per step; the view accumulates them
 PATH_BARE = "world/paths/bare"  # counterfactual path of the bare policy's actions
-PATH_COLORS = {PATH_EXECUTED: (255, 140, 0), PATH_BARE: (40, 120, 255)}
+# the app's colours (app/scene.py): executed path blue, bare policy estimate grey
+PATH_COLORS = {PATH_EXECUTED: (31, 119, 180), PATH_BARE: (150, 150, 150)}
 SCENE_ROOT = "world/scene"  # MuJoCo geometry (static) and body transforms (per step)
 BODY_POSES = f"{SCENE_ROOT}/body_poses"  # one Transform3D row per body and step it moved (child_frame)
 

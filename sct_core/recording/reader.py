@@ -2,9 +2,9 @@
 
 Used by `vla-sct replay --summary` and by the tests that compare a file with the step records
 that produced it. A file whose episode was interrupted reads back up to its last flushed step, and
-`Recording.truncation` says so ("truncated after step N, outcome unknown: ..."); a file that is no
-recording at all (empty, random bytes, cut before the episode's first record) raises
-`RecordingError` with a one-line message.
+`Recording.truncation` says so ("truncated after step N, outcome unknown: ...", N counted from 1
+as the app counts, `numbering`); a file that is no recording at all (empty, random bytes, cut
+before the episode's first record) raises `RecordingError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -24,12 +24,13 @@ from rerun.chunk import RrdReader
 
 from sct_core.recording import entities as E
 from sct_core.recording.geometry import BODY_FRAME_PREFIX
+from sct_core.recording.numbering import end_step, outcome_words, page_step
 from sct_core.recording.video import codec_name, decode_samples
 
 
 @dataclass(frozen=True)
 class Event:
-    step: int
+    step: int  # the `step` timeline's (= `StepRecord.step`, from 0); people read `page_step`
     level: str
     text: str
 
@@ -63,11 +64,11 @@ class Recording:
     @property
     def truncation(self) -> str | None:
         """Why the file does not hold the whole episode, in one line; None when it does (an outcome
-        record, every step it counts, no message cut off)."""
+        record, every step up to the one the episode ended at, no message cut off)."""
         out = self.outcome
-        if out is not None and not self.cut_bytes and self.num_steps >= out["steps"]:
+        if out is not None and not self.cut_bytes and self.num_steps >= self.expected_steps:
             return None
-        where = f"after step {self.steps[-1]}" if self.num_steps else "before step 0"
+        where = f"after step {page_step(self.steps[-1])}" if self.num_steps else "before its first step"
         cut = "the file ends inside a message (cut off while written or copied)"
         if out is None:
             why = (
@@ -75,13 +76,18 @@ class Recording:
             )
             return f"truncated {where}, outcome unknown: {why}"
         why = (
-            cut
-            if self.cut_bytes
-            else f"{self.num_steps} of the {out['steps']} steps it counts are in the file"
+            cut if self.cut_bytes else f"{self.num_steps} of its {self.expected_steps} steps are in the file"
         )
-        return (
-            f"truncated {where}: {why}; its outcome record says {out['outcome']} after {out['steps']} steps"
-        )
+        return f"truncated {where}: {why}; its outcome record says {outcome_words(out)}"
+
+    @property
+    def expected_steps(self) -> int | None:
+        """How many steps the file holds when complete, by its outcome record (None without one):
+        up to the step the episode ended at, from the first after the fork step for a fork (a
+        fork's outcome counts its parent's steps too)."""
+        if self.outcome is None:
+            return None
+        return end_step(self.outcome) - ((self.meta or {}).get("fork_step") or 0)
 
     def camera_frames(self, name: str) -> dict[int, np.ndarray]:
         """Step -> decoded uint8 RGB frame of camera `name`, however it was stored (empty if

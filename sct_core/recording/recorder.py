@@ -29,6 +29,7 @@ from rerun.chunk import OptimizationProfile, RrdReader
 from sct_core.recording import entities as E
 from sct_core.recording.blueprint import default_blueprint
 from sct_core.recording.columns import TEXT, ColumnBuffer
+from sct_core.recording.numbering import outcome_words
 from sct_core.recording.scene import SceneLogger
 from sct_core.recording.step_log import ImageSettings, StepLogger
 from sct_core.recording.video import VIDEO_CODECS
@@ -171,13 +172,10 @@ def overview_markdown(meta: dict, outcome: dict | None) -> str:
     if outcome is None:
         lines.append("- outcome: (episode still running or interrupted)")
     else:
+        gate = "opened" if outcome["gate_activated"] else "stayed closed"
         lines.append(
-            f"- outcome: **{outcome['outcome']}** after {outcome['steps']} steps"
-            f" (self-stopped: {outcome['self_stopped']}, early stop: {outcome['early_stop']},"
-            f" perturbed steps: {outcome['perturbed_steps']})"
+            f"- outcome: {outcome_words(outcome)}; gate {gate}, {outcome['perturbed_steps']} perturbed steps"
         )
-        if outcome.get("error"):
-            lines.append(f"- error: `{outcome['error']}`")
     return "\n".join(lines)
 
 
@@ -307,10 +305,8 @@ class EpisodeRecorder:
             static=True,
         )
         level = "ERROR" if result.outcome == "error" else "INFO"
-        detail = f": {result.error}" if result.error else ""
-        self._buffer.add(
-            E.EVENTS, TEXT, *self._last_time, (f"episode ended: {result.outcome}{detail}", level)
-        )
+        text = f"episode ended: {outcome_words(outcome)}"  # at the last step, as the app logs it
+        self._buffer.add(E.EVENTS, TEXT, *self._last_time, (text, level))
         path = self.path
         self._close()
         if self.config.mode == "failures" and result.outcome == "success":

@@ -5,7 +5,9 @@ viewer, check the file and print the viewer command, or export the agentview cam
 `--with-forks` opens the episode with every fork recorded beside it (the summary lists them).
 A truncated file says where it ends ("truncated after step N, outcome unknown"); a file that is
 no recording gets one line and exit status 1. Without a display (no DISPLAY / WAYLAND_DISPLAY on
-Linux) the native viewer cannot open a window: replay says so and offers `--web`."""
+Linux) the native viewer cannot open a window: replay says so and offers `--web`. The summary
+counts steps from 1 as the app's event log does (`numbering`: "step 24" is the viewer's `step`
+timeline index 23)."""
 
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ import numpy as np
 import tyro
 
 from sct_core.recording.entities import camera_entity
+from sct_core.recording.numbering import outcome_words, page_step
 from sct_core.recording.reader import Recording, RecordingError, read_recording
 
 
@@ -177,7 +180,8 @@ def summarize(rec: Recording) -> str:
             lines.append(f"  config        {cfg}")
     span = f"{rec.num_steps} steps"
     if rec.num_steps:
-        span += f" (step {rec.steps[0]}..{rec.steps[-1]}, sim time {rec.sim_time[-1]:.2f} s)"
+        first, last = page_step(rec.steps[0]), page_step(rec.steps[-1])
+        span += f" (step {first}..{last}, sim time {rec.sim_time[-1]:.2f} s)"
     lines.append(f"  logged        {span}")
     out = rec.outcome
     if rec.truncation:
@@ -186,13 +190,10 @@ def summarize(rec: Recording) -> str:
         lines.append("  outcome       unknown: the file has no end-of-episode record")
     else:
         lines.append(
-            f"  outcome       {out['outcome']} after {out['steps']} steps;"
-            f" self-stopped {out['self_stopped']}, early stop {out['early_stop']},"
+            f"  outcome       {outcome_words(out)};"  # says whether and when it self-stopped
             f" gate activated {out['gate_activated']},"
             f" perturbed steps {out['perturbed_steps']}, wall time {out['wall_time_s']:.1f} s"
         )
-        if out.get("error"):
-            lines.append(f"  error         {out['error']}")
     if rec.num_steps:
         last = {name: _fmt(values[-1]) for name, values in rec.series.items()}
         lines.append(
@@ -203,7 +204,7 @@ def summarize(rec: Recording) -> str:
     if meta.get("parent_episode_id"):
         lines.append(f"  fork of       {meta['parent_episode_id']} at step {meta.get('fork_step')}")
     lines.append(f"  events        {len(rec.events)}")
-    lines += [f"    step {e.step:>4}  {e.level:<5}  {e.text}" for e in rec.events]
+    lines += [f"    step {page_step(e.step):>4}  {e.level:<5}  {e.text}" for e in rec.events]
     forks = find_forks(rec)
     if forks:
         lines += fork_lines(forks)

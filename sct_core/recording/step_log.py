@@ -10,6 +10,7 @@ import numpy as np
 import rerun as rr
 
 from sct_core.recording import entities as E
+from sct_core.recording.blueprint import ACTIONS_KEY
 from sct_core.recording.columns import CLEAR, JPEG, SCALARS, SEGMENT, TEXT, VIDEO, ColumnBuffer
 from sct_core.recording.video import VIDEO_CODECS, VideoEncoder
 from sct_core.records import StepRecord
@@ -102,11 +103,13 @@ class StepLogger:
         self._nearest_index: int | None = None
 
     def log_static(self, rec: rr.RecordingStream) -> None:
-        """Name every series, colour both paths and declare each camera's video codec (static)."""
+        """Name every series, colour both paths, key the action plot's colours and declare each
+        camera's video codec (static)."""
         for entity, names in E.SERIES.items():
             rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
         for entity, color in E.PATH_COLORS.items():
             rec.log(entity, rr.LineStrips3D.from_fields(colors=[color], radii=[0.002]), static=True)
+        rec.log(E.COLOUR_KEY, rr.TextDocument(ACTIONS_KEY, media_type=rr.MediaType.MARKDOWN), static=True)
         if self.images.codec in VIDEO_CODECS:
             codec = VIDEO_CODECS[self.images.codec].rerun
             for name in self.cameras:

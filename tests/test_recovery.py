@@ -423,7 +423,10 @@ def test_a_live_pid_that_is_not_the_holder_does_not_keep_the_lock(tmp_path):
     [
         (["--suites", "nosuch"], "--suites: unknown suite 'nosuch'; choose from spatial, object, goal, long"),
         (["--suites", "spatial", "nosuch"], "unknown suite 'nosuch'"),
-        (["--init-states", "99"], "--init-states must be in 1..50 (initial states per task), got 99"),
+        (
+            ["--init-states", "99"],
+            "--first-state + --init-states must be at most 50 (initial states per task), got 0 + 99",
+        ),
         (["--suites", "long", "--tasks-per-suite", "7"], "--tasks-per-suite must be in 1..6"),
     ],
 )

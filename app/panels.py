@@ -47,15 +47,69 @@ def fork_buttons(server: viser.ViserServer, controls: Controls) -> viser.GuiButt
     return group
 
 
+# About what the Task dropdown shows on one line of the "large" panel; longer labels are cut there.
+LABEL_CHARS = 36
+
+
 @dataclass(frozen=True)
 class TaskOption:
     task_id: int
     label: str  # what the dropdown shows
+    instruction: str  # in full, under the dropdown
 
 
 def task_options(tasks) -> list[TaskOption]:
-    """Dropdown labels "<id>: <name>" for `Env.tasks()` (unique by construction)."""
-    return [TaskOption(t.task_id, f"{t.task_id}: {t.name}") for t in tasks]
+    """Dropdown labels for `Env.tasks()`: "<id>: " and the words of the task's instruction that
+    tell it from the suite's other tasks, cut to `LABEL_CHARS` ("3: … on the cookie box …" for
+    "pick up the black bowl on the cookie box and place it on the plate"). Unique through the id."""
+    tasks = list(tasks)
+    labels = short_labels([t.task_id for t in tasks], [t.instruction for t in tasks])
+    return [TaskOption(t.task_id, label, t.instruction) for t, label in zip(tasks, labels, strict=True)]
+
+
+def short_labels(ids: list[int], texts: list[str]) -> list[str]:
+    """`task_options`' labels. Tasks whose cut labels still read the same ("put both the alphabet
+    soup and…" twice in libero_10) are labelled again among themselves, by what they do not share."""
+    labels = [short_label(f"{i}: {words}") for i, words in zip(ids, distinctive_words(texts), strict=True)]
+    same: dict[str, list[int]] = {}
+    for k, label in enumerate(labels):
+        same.setdefault(label.split(": ", 1)[1], []).append(k)
+    for group in same.values():
+        if 1 < len(group) < len(texts):  # a smaller set each time: the recursion ends
+            again = short_labels([ids[k] for k in group], [texts[k] for k in group])
+            for k, label in zip(group, again, strict=True):
+                labels[k] = label
+    return labels
+
+
+def distinctive_words(texts: list[str]) -> list[str]:
+    """Each text without the words all of them start and end with ("…" in their place); every
+    text keeps at least one word, and a single text is kept whole."""
+    words = [t.split() for t in texts]
+    if len(words) < 2 or not all(words):
+        return list(texts)
+    keep = min(map(len, words)) - 1  # words that may go, leaving each text one
+    head = 0
+    while head < keep and len({w[head] for w in words}) == 1:
+        head += 1
+    tail = 0
+    while head + tail < keep and len({w[-1 - tail] for w in words}) == 1:
+        tail += 1
+    return [" ".join(["…"] * (head > 0) + w[head : len(w) - tail] + ["…"] * (tail > 0)) for w in words]
+
+
+def short_label(text: str, limit: int = LABEL_CHARS) -> str:
+    """`text` cut at a word boundary to at most `limit` characters, "…" marking the cut."""
+    if len(text) <= limit:
+        return text
+    cut = text[: limit - 1].rsplit(" ", 1)[0] if " " in text[: limit - 1] else text[: limit - 1]
+    return cut.removesuffix(" …") + "…"
+
+
+def instruction_markdown(instruction: str) -> str:
+    """The task's instruction as wrapping text (markdown's special characters escaped)."""
+    escaped = "".join(f"\\{c}" if c in "\\`*_[]<>#|~" else c for c in instruction)
+    return f"_{escaped}_"
 
 
 def is_integer_knob(cfg: SCTConfig, tunable: Tunable) -> bool:
@@ -72,6 +126,8 @@ class EpisodePanel:
         self._options: list[TaskOption] = []
         self.suite = gui.add_dropdown("Suite", suites, initial_value=suite)
         self.task = gui.add_dropdown("Task", ("(loading)",))
+        # the dropdown cuts long instructions (LIBERO's): the chosen one in full, wrapping
+        self.instruction = gui.add_markdown(" ")
         self.init_state = gui.add_slider("Initial state", min=0, max=49, step=1, initial_value=0)
         self.seed = gui.add_number("Seed", 0, min=0, step=1)
         self.protocol = gui.add_dropdown("Protocol", PROTOCOLS, initial_value=PROTOCOLS[0])
@@ -91,7 +147,7 @@ class EpisodePanel:
         self._muted = False  # True while the session writes the widgets (no feedback loop)
 
         self.suite.on_update(lambda _: self._changed(suite=self.suite.value))
-        self.task.on_update(lambda _: self._changed(task_id=self._task_id()))
+        self.task.on_update(lambda _: self._task_changed())
         self.init_state.on_update(lambda _: self._changed(init_state=int(self.init_state.value)))
         self.seed.on_update(lambda _: self._changed(seed=int(self.seed.value)))
         self.protocol.on_update(lambda _: self._changed(protocol=self.protocol.value))
@@ -119,11 +175,16 @@ class EpisodePanel:
         }[which]
         action()
 
-    def _task_id(self) -> int:
+    def _option(self) -> TaskOption:
         for option in self._options:
             if option.label == self.task.value:
-                return option.task_id
+                return option
         raise ValueError(f"unknown task {self.task.value!r}")
+
+    def _task_changed(self) -> None:
+        option = self._option()
+        self.instruction.content = instruction_markdown(option.instruction)
+        self._changed(task_id=option.task_id)
 
     def _changed(self, **changes) -> None:
         if not self._muted:
@@ -137,7 +198,9 @@ class EpisodePanel:
         try:
             self._options = task_options(tasks)
             self.task.options = tuple(o.label for o in self._options)
-            self.task.value = next(o.label for o in self._options if o.task_id == task_id)
+            option = next(o for o in self._options if o.task_id == task_id)
+            self.task.value = option.label
+            self.instruction.content = instruction_markdown(option.instruction)
             self.init_state.max = max(1, num_init_states - 1)
             self.init_state.value = init_state
             self.seed.value = seed

@@ -468,6 +468,51 @@ def test_choosing_another_suite_and_task_rebuilds_what_depends_on_it(app):
     assert app.choice.task_id == int(last.split(":")[0])
 
 
+# LIBERO's own instructions (libero_spatial 0-2, libero_10 0, 1, 2, 7): long, alike at both ends.
+LIBERO_INSTRUCTIONS = (
+    "pick up the black bowl between the plate and the ramekin and place it on the plate",
+    "pick up the black bowl next to the ramekin and place it on the plate",
+    "pick up the black bowl in the top drawer of the wooden cabinet and place it on the plate",
+    "put both the alphabet soup and the tomato sauce in the basket",
+    "put both the cream cheese box and the butter in the basket",
+    "turn on the stove and put the moka pot on it",
+    "put both the alphabet soup and the cream cheese box in the basket",
+)
+
+
+def test_task_labels_are_short_unique_and_tell_long_instructions_apart():
+    from app.panels import LABEL_CHARS, task_options
+    from sct_core.envs.base import TaskSpec
+
+    def specs(texts):
+        return [TaskSpec("libero_x", i, f"task_{i}", text, 100, 50) for i, text in enumerate(texts)]
+
+    spatial, ten = specs(LIBERO_INSTRUCTIONS[:3]), specs(LIBERO_INSTRUCTIONS[3:])
+    assert [o.label for o in task_options(spatial)] == [
+        "0: … between the plate and the…",
+        "1: … next to the ramekin …",
+        "2: … in the top drawer of the…",
+    ]
+    for options in (task_options(spatial), task_options(ten)):
+        texts = [o.label.split(": ", 1)[1] for o in options]
+        assert len(set(texts)) == len(texts)  # apart even without the ids
+        assert all(len(o.label) <= LABEL_CHARS for o in options)
+        assert [o.label.split(":")[0] for o in options] == [str(i) for i in range(len(options))]
+    # the two "put both the alphabet soup and…" read apart by what they do not share
+    assert [o.label for o in task_options(ten)][::3] == ["0: … tomato sauce …", "3: … cream cheese box …"]
+    assert task_options(specs(["open the drawer"]))[0].label == "0: open the drawer"  # one task: whole
+
+
+def test_the_chosen_tasks_whole_instruction_shows_under_the_dropdown(app):
+    page = app.view.page
+    tasks = app.stack.tasks()
+    assert tasks[0].instruction in page.episode.instruction.content
+    page.episode.task.value = page.episode.task.options[3]  # the dropdown, through the worker
+    assert tasks[3].instruction in page.episode.instruction.content  # at once, before the worker
+    app.wait_idle()
+    assert app.choice.task_id == 3 and tasks[3].instruction in page.episode.instruction.content
+
+
 def test_app_config_rejects_bad_flags_with_a_clear_message():
     from app.main import AppConfig
     from sct_core.stack import RunSpec

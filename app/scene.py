@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+import trimesh
 import viser
 from mjviser import ViserMujocoScene
 
@@ -34,6 +35,10 @@ ARROW_METRES_PER_UNIT = 0.2
 ARROW_LIFT = np.array([0.0, 0.0, 0.09], np.float32)
 # The gate label floats above its dot, off the perturbed segment it marks.
 GATE_LABEL_OFFSET = (0.0, 0.0, 0.06)
+# Ambient light in place of the environment map (`SceneView._light_rendering`): three.js lights a
+# face with intensity / pi of its colour, so a face no other light reaches draws at about a third
+# of its colour (linear; mid grey on screen for a white wall).
+AMBIENT_INTENSITY = 1.0
 
 
 def camera_pose(
@@ -94,6 +99,53 @@ def segment_colors(perturbed: np.ndarray, n_points: int) -> np.ndarray:
     return np.repeat(colors[:, None, :], 2, axis=1)
 
 
+def matte(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """`mesh` with its flat (vertex) colours on a matte, non-metal material, in place.
+
+    mjviser sends flat-coloured geoms (primitives, untextured or cube-mapped meshes) as glTF with
+    vertex colours and no material, and three.js's glTF loader draws those with its default
+    material, which is fully metallic: no diffuse light, only reflections. Without an environment
+    map to reflect (`SceneView._light_rendering`) a face that mirrors neither of viser's two
+    directional lights towards the camera drew solid black (one of the walls round a LIBERO table)
+    and ambient light could not reach any of them. Textured meshes already come non-metal.
+    The colours become linear (`linear_rgb`), as three.js reads vertex colours: on a lit matte
+    material MuJoCo's dark grey (0.2) otherwise drew as a pale mid grey."""
+    if isinstance(mesh.visual, trimesh.visual.ColorVisuals):
+        colors = np.array(mesh.visual.vertex_colors)
+        colors[:, :3] = linear_rgb(colors[:, :3])
+        material = trimesh.visual.material.PBRMaterial(metallicFactor=0.0, roughnessFactor=1.0)
+        mesh.visual = trimesh.visual.TextureVisuals(material=material)
+        mesh.visual.vertex_attributes["color"] = colors
+    return mesh
+
+
+class _MatteScene:
+    """`server.scene` as mjviser sees it: the same scene, its meshes made `matte` on the way."""
+
+    def __init__(self, scene):
+        self._scene = scene
+
+    def __getattr__(self, name: str):
+        return getattr(self._scene, name)
+
+    def add_mesh_trimesh(self, name: str, mesh: trimesh.Trimesh, *args, **kwargs):
+        return self._scene.add_mesh_trimesh(name, matte(mesh), *args, **kwargs)
+
+    def add_batched_meshes_trimesh(self, name: str, mesh: trimesh.Trimesh, *args, **kwargs):
+        return self._scene.add_batched_meshes_trimesh(name, matte(mesh), *args, **kwargs)
+
+
+class _MatteServer:
+    """The viser server handed to mjviser (it has no option for the material): `_MatteScene`."""
+
+    def __init__(self, server: viser.ViserServer):
+        self._server = server
+        self.scene = _MatteScene(server.scene)
+
+    def __getattr__(self, name: str):
+        return getattr(self._server, name)
+
+
 class SceneView:
     """Owns the 3-D scene of one viser server. Not thread-safe: the session calls it under its lock."""
 
@@ -120,7 +172,7 @@ class SceneView:
             return False
         self.server.scene.reset()
         self.server.scene.set_up_direction("+z")
-        self.mujoco = ViserMujocoScene(self.server, model, num_envs=1)
+        self.mujoco = ViserMujocoScene(_MatteServer(self.server), model, num_envs=1)
         self._light_rendering()
         # Our overlays are in world coordinates: the scene must not follow a robot link.
         self.mujoco.camera_tracking_enabled = False
@@ -143,9 +195,16 @@ class SceneView:
     def _light_rendering(self) -> None:
         """Lighting a browser without a GPU can draw: under software WebGL, viser's cascaded shadow
         maps and mjviser's image-based lighting took most of each frame, and those frames hold up
-        the page's input handling (docs/app.md, "Latency"). viser's default lights stay, unshadowed."""
+        the page's input handling (docs/app.md, "Latency"). viser's default lights stay, unshadowed.
+
+        Without the environment map nothing lit a surface from every side: viser's two default
+        lights are directional, a key light from above tilted a little sideways and a fill from
+        straight below, so a vertical face turned away from the key light gets no light from them
+        (one of the walls round a LIBERO table; `matte` says why it drew black rather than dark).
+        An ambient light (a uniform, as cheap as no light) gives every face that floor."""
         self.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.server.scene.configure_environment_map(None)
+        self.server.scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_INTENSITY)
 
     def _set_camera(self, model: mujoco.MjModel, body_xpos: np.ndarray, body_xquat: np.ndarray) -> None:
         position, look_at = (tuple(float(x) for x in v) for v in camera_pose(model, body_xpos, body_xquat))

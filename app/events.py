@@ -2,8 +2,8 @@
 the runner put into each `StepRecord.events` (the same text the Rerun recording and
 `vla-sct replay --summary` carry), plus what only the page knows (knob changes, warm-up).
 
-Steps on the page are counted from 1: "step 24" is the 24th control step (`StepRecord.step` 23),
-so an episode that ends "after 91 steps" ends at step 91 (the Rerun timeline counts from 0).
+Steps on the page are counted from 1 (`sct_core.records.page_step`, as the recording counts):
+"step 24" is the 24th control step (`StepRecord.step` 23; the Rerun timeline counts from 0).
 Pure helpers; `AppView` renders them.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 import html
 from dataclasses import dataclass
 
-from sct_core.records import StepRecord
+from sct_core.records import StepRecord, page_step
 
 # What can pause playback (the page's "Pause when" checkboxes), by the kind of its log line.
 PAUSE_KINDS = {"gate": "the gate opens", "stop": "a stop is issued", "goal": "the goal first holds"}
@@ -30,11 +30,6 @@ FIRST_ONLY = {
     "perturbation applied": "perturbation applied (first perturbed step)",
     "goal holds": "goal first holds",
 }
-
-
-def page_step(record: StepRecord) -> int:
-    """The step number the page shows for a record (1-based: the number of steps done)."""
-    return int(record.step) + 1
 
 
 @dataclass(frozen=True)
@@ -70,7 +65,7 @@ def record_lines(record: StepRecord, seen: set[str]) -> list[LogLine]:
                 continue
             seen.add(text)
             text = FIRST_ONLY[text]
-        out.append(LogLine(page_step(record), text, kind_of(text)))
+        out.append(LogLine(page_step(record.step), text, kind_of(text)))
     return out
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import viser
 
-from sct_core.records import StepRecord
+from sct_core.records import StepRecord, page_step
 
 GOOD, BAD, NEUTRAL = "#2ca02c", "#d62728", "#8c9db5"  # neutral: not compared with anything
 
@@ -94,7 +94,7 @@ def gauge_rows(record: StepRecord, max_steps: int, thresholds: Thresholds | None
             _fmt(n_eff) if math.isfinite(n_eff) else "—",
         )
     )
-    steps = record.step + 1
+    steps = page_step(record.step)
     rows.append(Gauge("step", float(steps), 0.0, float(max_steps), None, True, f"{steps} / {max_steps}"))
     return rows
 
@@ -174,7 +174,7 @@ class GaugesView:
         self.html.content = render_html(
             gauge_rows(record, max_steps, thresholds), badges(record, gate_opened_at), note
         )
-        self.step.value = record.step + 1
+        self.step.value = page_step(record.step)
 
     def clear(self, note: str) -> None:
         self.html.content = render_html([], [], note)

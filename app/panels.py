@@ -68,12 +68,18 @@ def task_options(tasks) -> list[TaskOption]:
 
 
 def short_labels(ids: list[int], texts: list[str]) -> list[str]:
-    """`task_options`' labels. Tasks whose cut labels still read the same ("put both the alphabet
-    soup and…" twice in libero_10) are labelled again among themselves, by what they do not share."""
-    labels = [short_label(f"{i}: {words}") for i, words in zip(ids, distinctive_words(texts), strict=True)]
+    """`task_options`' labels: "<id>: " (never cut) and the distinctive words, cut to fit.
+    Tasks whose cut words still read the same ("put both the alphabet soup and…" twice in
+    libero_10) are labelled again among themselves, by what they do not share."""
+    prefixes = [f"{i}: " for i in ids]
+    cuts = [
+        short_label(words, LABEL_CHARS - len(prefix))
+        for prefix, words in zip(prefixes, distinctive_words(texts), strict=True)
+    ]
+    labels = [prefix + cut for prefix, cut in zip(prefixes, cuts, strict=True)]
     same: dict[str, list[int]] = {}
-    for k, label in enumerate(labels):
-        same.setdefault(label.split(": ", 1)[1], []).append(k)
+    for k, cut in enumerate(cuts):
+        same.setdefault(cut, []).append(k)
     for group in same.values():
         if 1 < len(group) < len(texts):  # a smaller set each time: the recursion ends
             again = short_labels([ids[k] for k in group], [texts[k] for k in group])
@@ -99,10 +105,14 @@ def distinctive_words(texts: list[str]) -> list[str]:
 
 
 def short_label(text: str, limit: int = LABEL_CHARS) -> str:
-    """`text` cut at a word boundary to at most `limit` characters, "…" marking the cut."""
+    """`text` cut to at most `limit` characters, "…" marking the cut: at a word boundary, or
+    inside its first word (after a leading "…") when that alone is too long."""
     if len(text) <= limit:
         return text
-    cut = text[: limit - 1].rsplit(" ", 1)[0] if " " in text[: limit - 1] else text[: limit - 1]
+    room = text[: limit - 1]
+    cut = room.rsplit(" ", 1)[0]  # all of `room` when it has no space
+    if cut == "…":  # a leading "…" and a word too long to fit: cut inside the word
+        cut = room
     return cut.removesuffix(" …") + "…"
 
 

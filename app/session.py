@@ -37,7 +37,7 @@ from sct_core.config import (
 from sct_core.evaluation.replay_episode import find_episode, prepare, round_memory, run_spec
 from sct_core.fork import EpisodeSnapshot, SnapshotUnsupported
 from sct_core.memory import ExperienceMemory
-from sct_core.records import PROTOCOLS, EpisodeResult, StepRecord
+from sct_core.records import PROTOCOLS, EpisodeResult, StepRecord, page_step
 from sct_core.runner import Episode
 from sct_core.stack import RunSpec, Stack, build_stack, default_memory_path, load_memory
 from sct_core.warmup import run_warmup
@@ -200,7 +200,7 @@ class Session:
                 self.playing = False
                 self.view.flush(plots=True)
                 self.view.show_note(
-                    f"Paused at step {record.step + 1}: {', '.join(sorted(paused_by))} event."
+                    f"Paused at step {page_step(record.step)}: {', '.join(sorted(paused_by))} event."
                 )
             elif not self.playing:
                 self.view.flush(plots=True)  # a single step is always shown at once
@@ -326,7 +326,9 @@ class Session:
             if self.fork_unavailable:
                 raise RuntimeError(f"cannot fork: {self.fork_unavailable}")
             if not 0 <= step < len(self.snapshots):
-                raise ValueError(f"no snapshot before step {step + 1}: the run has {len(self.snapshots)}")
+                raise ValueError(
+                    f"no snapshot before step {page_step(step)}: the run has {len(self.snapshots)}"
+                )
             owner, snapshot = self.snapshots[step]
             self.bare = bare
             config = self.run_config()

@@ -26,7 +26,7 @@ from app.tune_view import would_stop
 from sct_core.config import SCTConfig
 from sct_core.envs.base import TaskSpec
 from sct_core.memory import ExperienceMemory
-from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord
+from sct_core.records import EpisodeMeta, EpisodeResult, StepRecord, end_step, end_words, page_step
 
 # While playing, the page gets the latest step at most this often (single steps, pauses and
 # episode ends always draw everything: `flush`). The 3-D scene is the expensive part: each scene
@@ -62,20 +62,11 @@ LEGEND = (
 )
 
 
-def last_step(result: EpisodeResult) -> int:
-    """The page step the episode ended at: a stop step's action is withheld, so a self-stopped
-    episode ends one step after its `steps` executed actions."""
-    return result.steps + (1 if result.self_stopped else 0)
-
-
 def outcome_line(result: EpisodeResult) -> str:
-    end = f"at step {last_step(result)}"
-    if result.self_stopped:
-        end = f"self-stopped {end}" + (", before the goal held" if result.early_stop else "")
-        end += f" ({result.steps} actions executed; the stop step's is withheld)"
-    extra = f": {result.error}" if result.error else ""
+    """The recording's outcome words (`sct_core.records.outcome_words`), the outcome in bold
+    capitals, then the gate and the perturbed steps."""
     return (
-        f"**{result.outcome.upper()}** {end}{extra}; "
+        f"**{result.outcome.upper()}** {end_words(result)}; "
         f"gate {'opened' if result.gate_activated else 'stayed closed'}, "
         f"{result.perturbed_steps} perturbed steps"
     )
@@ -88,7 +79,7 @@ def episode_state(playing: bool, result: EpisodeResult | None) -> tuple[str, str
             return "finished: error", "#7f7f7f"
         how = "self-stopped, " if result.self_stopped else ""
         colour = "#2ca02c" if result.outcome == "success" else "#d62728"
-        return f"finished: {how}{result.outcome} at step {last_step(result)}", colour
+        return f"finished: {how}{result.outcome} at step {end_step(result)}", colour
     return ("playing", "#1f77b4") if playing else ("paused", "#7f7f7f")
 
 
@@ -112,7 +103,7 @@ def score_note(history: History, cfg: SCTConfig | None) -> str:
     window = cfg.window if cfg is not None else None
     if history.scored_step is None:
         return f"scores once the {window}-step window is full" if window else ""
-    at = history.scored_step + 1
+    at = page_step(history.scored_step)
     if cfg is not None and cfg.reevaluate == "sliding":
         return f"scored from step {at}, re-scored every step"
     return f"scored at step {at} (window {window}); the scores are final"
@@ -301,7 +292,7 @@ class AppView:
     def on_episode_end(self, result: EpisodeResult) -> None:
         self.result = result
         self.log.append(
-            LogLine(last_step(result), f"episode ended: {outcome_line(result).replace('**', '')}", "outcome")
+            LogLine(end_step(result), f"episode ended: {outcome_line(result).replace('**', '')}", "outcome")
         )
         self._log_due = True
         self.flush(plots=True)

@@ -7,6 +7,7 @@ evaluator consume these records and nothing else (never the env).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -25,6 +26,47 @@ TOP_K = 3  # nearest success images reported per step (the app shows three)
 def task_key(suite: str, task_id: int) -> str:
     """Memory key of a task: memories never mix tasks (or suites)."""
     return f"{suite}/{task_id}"
+
+
+# How steps are numbered for people: the app's event log, the recording's own text and
+# `vla-sct replay --summary` count from 1: "step 24" is the 24th control step, `StepRecord.step` 23,
+# logged at index 23 of the Rerun `step` timeline (which, like `StepRecord.step`, counts from 0). A
+# self-stopped episode ends at the step whose action the stop withheld, one after its executed
+# steps: `EpisodeResult.steps` 61, stop issued at step 62.
+
+
+def page_step(timeline_step: int) -> int:
+    """The step number people read for a row at `timeline_step` (= `StepRecord.step`)."""
+    return int(timeline_step) + 1
+
+
+def end_step(outcome: EpisodeResult | Mapping) -> int:
+    """The step an episode ended at, from its `EpisodeResult` (or one as a dict: a recording's
+    outcome record)."""
+    o = _fields(outcome)
+    return int(o["steps"]) + (1 if o["self_stopped"] else 0)
+
+
+def end_words(outcome: EpisodeResult | Mapping) -> str:
+    """`self-stopped at step 62 (61 actions executed; the stop step's is withheld): ...`, `at step
+    55`: when (and how) the episode ended, and its error if any."""
+    o = _fields(outcome)
+    end = f"at step {end_step(o)}"
+    if o["self_stopped"]:
+        end = f"self-stopped {end}" + (", before the goal held" if o["early_stop"] else "")
+        end += f" ({o['steps']} actions executed; the stop step's is withheld)"
+    return end + (f": {o['error']}" if o.get("error") else "")
+
+
+def outcome_words(outcome: EpisodeResult | Mapping) -> str:
+    """`failure self-stopped at step 62 (...)`, `success at step 55`: the outcome in the words of
+    the app's last log line (`end_words` after the outcome)."""
+    o = _fields(outcome)
+    return f"{o['outcome']} {end_words(o)}"
+
+
+def _fields(outcome: EpisodeResult | Mapping) -> Mapping:
+    return outcome if isinstance(outcome, Mapping) else vars(outcome)
 
 
 def episode_id(

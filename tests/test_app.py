@@ -21,9 +21,9 @@ from app.history import History
 from app.images import ImagesView, fit, not_checked, thumbnails
 from app.plots import plot_data, with_cursor
 from app.scene import EXECUTED, PERTURBED, SceneView, camera_pose, linear_rgb, segment_colors, segments
-from app.view import AppView, Throttle, episode_state, last_step
+from app.view import AppView, Throttle, episode_state
 from sct_core.envs.base import SceneInfo
-from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics
+from sct_core.records import LWMEDiagnostics, StepRecord, TerminationDiagnostics, end_step
 from sct_core.trajectory import TrajectoryScores
 
 XML = """<mujoco><worldbody>
@@ -501,6 +501,11 @@ def test_task_labels_are_short_unique_and_tell_long_instructions_apart():
     # the two "put both the alphabet soup and…" read apart by what they do not share
     assert [o.label for o in task_options(ten)][::3] == ["0: … tomato sauce …", "3: … cream cheese box …"]
     assert task_options(specs(["open the drawer"]))[0].label == "0: open the drawer"  # one task: whole
+    # a word too long for the label is cut inside it, and the "<id>: " always stays
+    long = task_options(specs(["a " + "x" * 40, "a " + "y" * 40]))
+    assert [o.label for o in long] == [f"0: … {'x' * 30}…", f"1: … {'y' * 30}…"]
+    assert task_options(specs(["z" * 50]))[0].label == f"0: {'z' * 32}…"
+    assert all(len(o.label) == LABEL_CHARS for o in long)
 
 
 def test_the_chosen_tasks_whole_instruction_shows_under_the_dropdown(app):
@@ -576,7 +581,7 @@ def test_event_log_has_the_gate_opening_and_the_stop_with_their_reasons(app):
     assert gate[0] in logged and stop[0] in logged  # the record's words at the page's step
     assert logged[-1][1].startswith(f"episode ended: {result.outcome.upper()} self-stopped at step")
     # one numbering: the stop is the last step; its action is withheld, so one fewer executed
-    assert stop[0][0] == len(app.episode.records) == last_step(result) == result.steps + 1
+    assert stop[0][0] == len(app.episode.records) == end_step(result) == result.steps + 1
     assert f"self-stopped at step {result.steps + 1}" in page.outcome.content
     assert f"({result.steps} actions executed" in page.outcome.content
     html = page.timeline.log.content
@@ -681,7 +686,7 @@ def test_rerun_keeps_the_previous_outcome_on_the_page(app):
     app.rerun()
     runs = app.view.page.previous.content
     assert "rgb(148, 103, 189)" in runs  # the previous run's colour (purple) ...
-    assert f"run 1: {result.outcome.upper()} at step {last_step(result)}" in runs  # ... and outcome
+    assert f"run 1: {result.outcome.upper()} at step {end_step(result)}" in runs  # ... and outcome
     assert "run 2 (re-run)" in runs
 
 
@@ -746,6 +751,6 @@ def test_replay_without_a_display_offers_the_web_viewer_and_exports_the_video(
 
     with av.open(str(out)) as video:
         frames = [f.to_ndarray(format="rgb24") for f in video.decode(video=0)]
-    assert len(frames) == len(app.episode.records) == last_step(result)
+    assert len(frames) == len(app.episode.records) == end_step(result)
     last = app.episode.records[-1].images["agentview"].astype(float)
     assert np.abs(frames[-1].astype(float) - last).mean() < 12  # the episode's last view, lossy

@@ -72,16 +72,19 @@ def test_every_mesh_is_sent_on_a_non_metal_material(server):
                 # glTF's default metallicFactor is 1: it must be there and 0
                 pbr = tree["materials"][primitive["material"]]["pbrMetallicRoughness"]
                 assert pbr["metallicFactor"] == 0.0, handle.name
+                # every mesh here is flat-coloured: its colours stay, as vertex colours
+                assert "COLOR_0" in primitive["attributes"], handle.name
 
 
-def test_an_ambient_light_reaches_faces_no_directional_light_does(server):
+def test_a_rebuilt_scene_has_exactly_one_ambient_light(server):
     view = drawn_scene(server)
     (ambient,) = handles(server, viser.AmbientLightHandle)
     assert ambient.intensity == AMBIENT_INTENSITY > 0
-    view.ensure_model(
-        SceneInfo(mujoco.MjModel.from_xml_string(XML), (), 0.05), np.zeros((4, 3)), np.eye(4)[[0] * 4]
+    model = mujoco.MjModel.from_xml_string(XML)  # a new model: the scene is drawn again
+    assert view.ensure_model(
+        SceneInfo(model, (), 0.05), np.zeros((model.nbody, 3)), np.eye(4)[[0] * model.nbody]
     )
-    assert len(handles(server, viser.AmbientLightHandle)) == 1  # a rebuilt scene has it again
+    assert len(handles(server, viser.AmbientLightHandle)) == 1
 
 
 def test_matte_keeps_the_colours_made_linear_and_leaves_textured_meshes_alone():

@@ -18,6 +18,7 @@ from sct_core.memory import ExperienceMemory
 from sct_core.policies.remote import RemotePolicy
 from sct_core.recording import EpisodeRecorder
 from sct_core.recording.reader import read_recording
+from sct_core.records import outcome_words
 from sct_core.stack import RunSpec, build_stack
 
 TASK = 1
@@ -154,9 +155,8 @@ def test_forks_are_recorded_with_their_parent_and_fork_step(embedded, tmp_path):
     out = subprocess.run([*cli, str(files[0]), "--summary"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "forks         1" in out.stdout
-    assert (
-        f"fork at step {k}: modules none, {fork.result.outcome} after {fork.result.steps} steps" in out.stdout
-    )
+    words = outcome_words(fork.result)  # as the fork's own summary says it
+    assert f"    fork at step {k}: modules none, {words} ({files[1].name})\n" in out.stdout
     out = subprocess.run(
         [*cli, str(files[0]), "--with-forks", "--dry-run"], capture_output=True, text=True, timeout=120
     )
@@ -166,6 +166,7 @@ def test_forks_are_recorded_with_their_parent_and_fork_step(embedded, tmp_path):
         [*cli, str(files[1]), "--summary"], capture_output=True, text=True, timeout=120
     )
     assert f"fork of       {root.episode_id} at step {k}" in fork_summary.stdout
+    assert f"  outcome       {words};" in fork_summary.stdout
 
 
 def fork_property(path) -> dict | None:

@@ -32,13 +32,11 @@ from sct_core.recording.blueprint import (
     ACTION_HUES,
     ACTIONS_KEY,
     SCORE_VIEWS,
-    SERIES_LABELS,
     default_blueprint,
 )
 from sct_core.recording.columns import TRANSFORM, ColumnBuffer
 from sct_core.recording.geometry import geom_rgba, primitive_batch, quat_wxyz_to_xyzw, visual_geoms
 from sct_core.recording.meshes import decimate, face_caps
-from sct_core.recording.numbering import outcome_words
 from sct_core.recording.reader import blueprint_views, complete_prefix, open_rrd
 from sct_core.recording.recorder import default_cameras, recording_filename
 from sct_core.recording.replay import viewer_command
@@ -50,6 +48,7 @@ from sct_core.records import (
     LWMEDiagnostics,
     StepRecord,
     TerminationDiagnostics,
+    outcome_words,
 )
 from sct_core.trajectory import TrajectoryScores
 
@@ -267,8 +266,13 @@ def test_no_legend_covers_a_plot_and_every_line_is_keyed():
         else:
             colours = SCORE_VIEWS[view.origin][1]
             assert drawn == [c.rgb for c in colours] and len({c.name for c in colours}) == len(colours)
-            labels = [SERIES_LABELS.get(s, s.replace("_", " ")) for s in E.SERIES[view.origin]]
-            assert all(f"{label} {c.name}" in view.name for label, c in zip(labels, colours, strict=True))
+    assert {str(v.origin): v.name for v in plots if v.origin != E.ACTIONS} == {
+        E.SCORES_TRAJECTORY: "trajectory: efficiency blue, stability green, smoothness purple",
+        E.SCORES_QUALITY: "quality dark blue, threshold light blue",
+        E.TERMINATION: "termination: S_max red, tau light red",
+        E.LWME: "LWME: n_eff teal, support olive",
+        E.STATUS: "status: gate red, perturbed orange, stop black, goal green, gripper grey",
+    }
     assert len({hue for _, _, hue in ACTION_HUES.values()}) == len(E.ACTION_NAMES)
     assert any(isinstance(v, rrb.TextDocumentView) and v.origin == E.COLOUR_KEY for v in views)
 
@@ -492,7 +496,7 @@ def test_metadata_outcome_and_events(recorded, records):
     assert meta["config"] == {"k": 4, "tau": 0.9} and meta["cameras"] == ["front"]
     assert rec.outcome == dataclasses.asdict(make_result(len(records)))
     expected = [(r.step, text) for r in records for text in r.events] + [
-        (records[-1].step, f"episode ended: {outcome_words(dataclasses.asdict(make_result(len(records))))}")
+        (records[-1].step, f"episode ended: {outcome_words(make_result(len(records)))}")
     ]
     assert [(e.step, e.text) for e in rec.events] == expected  # the end event at the last step
     levels = {e.text: e.level for e in rec.events}

@@ -3,7 +3,7 @@
 Used by `vla-sct replay --summary` and by the tests that compare a file with the step records
 that produced it. A file whose episode was interrupted reads back up to its last flushed step, and
 `Recording.truncation` says so ("truncated after step N, outcome unknown: ...", N counted from 1
-as the app counts, `numbering`); a file that is no recording at all (empty, random bytes, cut
+as the app counts, `records.page_step`); a file that is no recording at all (empty, random bytes, cut
 before the episode's first record) raises `RecordingError` with a one-line message.
 """
 
@@ -24,8 +24,8 @@ from rerun.chunk import RrdReader
 
 from sct_core.recording import entities as E
 from sct_core.recording.geometry import BODY_FRAME_PREFIX
-from sct_core.recording.numbering import end_step, outcome_words, page_step
 from sct_core.recording.video import codec_name, decode_samples
+from sct_core.records import end_step, outcome_words, page_step
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ viewer, check the file and print the viewer command, or export the agentview cam
 A truncated file says where it ends ("truncated after step N, outcome unknown"); a file that is
 no recording gets one line and exit status 1. Without a display (no DISPLAY / WAYLAND_DISPLAY on
 Linux) the native viewer cannot open a window: replay says so and offers `--web`. The summary
-counts steps from 1 as the app's event log does (`numbering`: "step 24" is the viewer's `step`
+counts steps from 1 as the app's event log does (`records.page_step`: "step 24" is the viewer's `step`
 timeline index 23)."""
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import numpy as np
 import tyro
 
 from sct_core.recording.entities import camera_entity
-from sct_core.recording.numbering import outcome_words, page_step
 from sct_core.recording.reader import Recording, RecordingError, read_recording
+from sct_core.records import outcome_words, page_step
 
 
 @dataclass(frozen=True)
@@ -152,10 +152,11 @@ def find_forks(rec: Recording) -> list[Recording]:
 
 
 def fork_lines(forks: list[Recording]) -> list[str]:
+    """One line per fork, its outcome in the words of its own summary (or where its file is
+    truncated, as its own summary says)."""
     lines = [f"  forks         {len(forks)}"]
     for f in forks:
-        out = f.outcome
-        result = "outcome unknown" if out is None else f"{out['outcome']} after {out['steps']} steps"
+        result = f.truncation or outcome_words(f.outcome)  # no truncation: it has an outcome
         lines.append(
             f"    fork at step {f.meta.get('fork_step')}: modules {f.meta.get('modules')}, {result}"
             f" ({f.path.name})"

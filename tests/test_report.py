@@ -143,3 +143,23 @@ def test_an_interrupted_run_reports_only_its_finished_rows(tmp_path):
     text = report_markdown(folder)
     assert "Stopped before its end: rows none, ab finished; all did not (left out)." in text
     assert "VLA-SCT" not in text
+
+
+def test_the_paper_comparison_rows_match_the_four_suite_summary():
+    """The hand-laid 'paper beside ours' tables quote the committed four-suite run."""
+    summary = json.loads((ROOT / "docs/results/tinyvla-all-first-success-n10-tuned/summary.json").read_text())
+    rate = {(r["row"], r["suite"]): 100 * r["success_rate"] for r in summary["rows"]}
+    suites = ("spatial", "object", "goal", "long", "average")
+    lines = DOC.read_text().splitlines()
+
+    def cells(prefix: str) -> list[str]:
+        line = next(ln for ln in lines if ln.startswith(prefix))
+        return [c.strip() for c in line.strip("|").split("|")]
+
+    for prefix, row in (("| ours, tiny VLA |", "none"), ("| ours, tiny VLA + VLA-SCT |", "all")):
+        quoted = [float(c) for c in cells(prefix)[1:6]]
+        assert quoted == [round(rate[(row, s)], 1) for s in suites], prefix
+    four = [float(c) for c in cells("| ours, four suites (300 per row) |")[1:5]]
+    assert four == [round(rate[(row, "average")], 1) for row in ("none", "c", "ab", "all")]
+    spatial = [float(c) for c in cells("| ours, spatial (80 episodes per row) |")[1:5]]
+    assert spatial == [round(rate[(row, "spatial")], 1) for row in ("none", "c", "ab", "all")]

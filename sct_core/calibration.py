@@ -31,7 +31,7 @@ import tyro
 from tqdm import tqdm
 
 from sct_core.trajectory import TrajectoryConfig, TrajectoryEvaluator, TrajectoryIntegrals
-from sct_core.validation import check_positive_int, check_unit_interval
+from sct_core.validation import check_nonnegative_int, check_positive_int, check_unit_interval
 
 RAW = tuple(f.name for f in fields(TrajectoryIntegrals))
 TARGET_GRID = tuple(np.round(np.arange(0.80, 0.981, 0.01), 2))
@@ -67,12 +67,7 @@ class CalibrationArgs:
         if self.tasks_per_suite is not None:
             check_positive_int("tasks_per_suite", self.tasks_per_suite)
         check_positive_int("init_states", self.init_states)
-        if (
-            isinstance(self.first_state, bool)
-            or not isinstance(self.first_state, int)
-            or self.first_state < 0
-        ):
-            raise ValueError(f"first_state must be an integer >= 0, got {self.first_state!r}")
+        check_nonnegative_int("first_state", self.first_state)
         if check_positive_int("window", self.window) < 4:
             raise ValueError(f"window must be >= 4 poses (jerk needs 4), got {self.window}")
         check_unit_interval("threshold", self.threshold)

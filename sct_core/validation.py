@@ -60,6 +60,14 @@ def check_unit_interval(name: str, value: float) -> float:
 
 
 def check_positive_int(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return _check_int_at_least(name, value, 1)
+
+
+def check_nonnegative_int(name: str, value: int) -> int:
+    return _check_int_at_least(name, value, 0)
+
+
+def _check_int_at_least(name: str, value: int, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     return int(value)

@@ -297,3 +297,17 @@ def test_integrated_gradients_are_complete(ckpt):
         )
     assert abs(gap) > 1e-4  # the smoke model's action does depend on the image
     assert float(attribution.sum()) == pytest.approx(gap, rel=0.05, abs=1e-3)
+
+
+@pytest.mark.parametrize("suite", ["spatial", "object", "goal", "long"])
+def test_shipped_checkpoints_carry_the_current_model_code(suite):
+    """A remote-code checkpoint loads its own copy of the model code (`save_pretrained` writes it):
+    the shipped copies must be the package's, or `AutoModel` would run other code than the tests."""
+    folder = tinyvla_checkpoint(suite)
+    if not folder.is_dir():
+        pytest.skip(f"no shipped {folder}")
+    source = Path(__file__).resolve().parents[1] / "sct_core" / "policies" / "tinyvla"
+    for name in ("modeling_tinyvla.py", "configuration_tinyvla.py"):
+        assert (folder / name).read_text() == (source / name).read_text(), (
+            f"{folder / name} differs from {source / name}: re-save the checkpoint (or retrain it)"
+        )

@@ -128,6 +128,17 @@ def test_replan_steps_executes_the_first_actions_of_each_chunk(fake, tmp_path):
     assert len(fake.requests) == math.ceil(episode["steps"] / 3)
 
 
+def test_prefetch_steps_asks_ahead_on_the_same_connection(fake, tmp_path):
+    """--prefetch-steps 2 (test_prefetch.py has the rule): a request goes out when 2 actions are
+    left, from step 5 on every K - 3 steps (its chunk's first 3 actions were run from the old one),
+    the last one possibly answered after the episode's end."""
+    assert _eval(fake.url, tmp_path / "out", "--prefetch-steps", "2") == 0
+    (episode,) = _episodes(tmp_path / "out")
+    assert episode["outcome"] != "error", episode
+    assert len(fake.requests) == 1 + (episode["steps"] - 1) // (K - 3)
+    assert len(set(fake.ports)) == 1  # the background request reuses the keep-alive connection
+
+
 def test_chunk_actions_are_executed_in_order_with_the_gripper_mapped():
     server = FakeOft(lambda body, n: [a for a in marked_chunk(n, 3, 0.0 if n else OPEN)])
     policy = OftPolicy(server.url, wrist_camera="", send_state=False, timeout_s=5)

@@ -16,7 +16,8 @@ answers, one keep-alive connection); a refused, closed or silent server and a ma
 raise `OftError` naming the server and the cause, which ends the episode as "error".
 
 Forks: the queued actions are part of the snapshot (`action_queue`); a restored or forked episode
-asks the server again from its own observation once they run out.
+asks the server again from its own observation once they run out. `prefetch_steps` (off by
+default) overlaps the next request with the physics of a chunk's last actions (`action_queue`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
-from sct_core.policies.action_queue import ActionQueue
+from sct_core.policies.action_queue import ActionQueue, check_prefetch
 from sct_core.policies.http_transport import HttpLimits, JsonHttpClient, RemotePolicyError
 from sct_core.policies.libero_state import libero_state
 from sct_core.policies.oft_protocol import decode_chunk, encode_request
@@ -48,6 +49,7 @@ class OftPolicyConfig(HttpLimits):
     resize: str = "auto"  # OpenVLA's JPEG + lanczos step: auto (if not 224 yet) | always | never
     openvla_gripper: bool = True  # the answer uses OpenVLA's gripper convention (OFT's LIBERO does)
     requery_on_restore: bool = False  # a restored episode drops its queued actions: asks at once
+    prefetch_steps: int = 0  # ask this many steps before a chunk ends (`action_queue`); 0: wait
 
     def __post_init__(self):
         act_url(self.url)
@@ -60,6 +62,7 @@ class OftPolicyConfig(HttpLimits):
             raise ValueError(f"replan_steps must be an integer >= 1 or None, got {self.replan_steps!r}")
         if self.resize not in RESIZE_MODES:
             raise ValueError(f"resize must be one of {', '.join(RESIZE_MODES)}, got {self.resize!r}")
+        check_prefetch(self.prefetch_steps, self.replan_steps)
 
     @property
     def act_url(self) -> str:
@@ -73,14 +76,15 @@ class OftPolicy:
         self.config = OftPolicyConfig(url=url, **kwargs)
         self.action_spec = action_spec
         self._http = JsonHttpClient(self.config)
-        self._queue = ActionQueue(self.config.requery_on_restore)
+        cfg = self.config
+        self._queue = ActionQueue(cfg.requery_on_restore, cfg.replan_steps, cfg.prefetch_steps)
 
     # --- Policy ---------------------------------------------------------------------------------
     def reset(self, task: TaskSpec, seed: int) -> None:
         self._queue.clear()  # deploy.py keeps nothing between requests: nothing to tell it
 
     def act(self, obs: Observation) -> np.ndarray:
-        return self._queue.next(lambda: self.chunk(obs)[: self.config.replan_steps])
+        return self._queue.next(lambda: self.request(obs), self.answer)
 
     def get_state(self) -> object:
         return self._queue.get_state()
@@ -89,6 +93,7 @@ class OftPolicy:
         self._queue.set_state(state)
 
     def close(self) -> None:
+        self._queue.close()
         self._http.close()
 
     # --- the wire -------------------------------------------------------------------------------
@@ -108,7 +113,11 @@ class OftPolicy:
 
     def chunk(self, obs: Observation) -> np.ndarray:
         """Ask the server; its chunk (K, 7) in our convention (gripper -1 open, +1 close)."""
-        url, body = self.config.act_url, self.request(obs)
+        return self.answer(self.request(obs))
+
+    def answer(self, body: bytes) -> np.ndarray:
+        """Post `body` (`request`'s); the server's chunk (K, 7) in our convention."""
+        url = self.config.act_url
         try:
             raw = decode_chunk(self._http.post(url, body).text)
         except RemotePolicyError as exc:  # names the URL and the transport's cause

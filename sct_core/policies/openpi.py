@@ -25,7 +25,8 @@ the server is asked again.
 Forks: the queued actions are part of the snapshot (`action_queue`): a restored or forked episode
 executes the rest of the chunk the server chose before the fork, never one fetched later for
 another branch, and asks the server again from its own observation when they run out
-(`requery_on_restore=true`: at the fork step itself).
+(`requery_on_restore=true`: at the fork step itself). `prefetch_steps` (off by default) overlaps
+the next request with the physics of a chunk's last actions (`action_queue`).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import numpy as np
 from PIL import Image
 
 from sct_core.envs.base import ACTION_DIM, ActionSpec, Observation, TaskSpec
-from sct_core.policies.action_queue import ActionQueue
+from sct_core.policies.action_queue import ActionQueue, check_prefetch
 from sct_core.policies.http_transport import RemotePolicyError
 from sct_core.policies.libero_state import PANDA_FINGER_HALF_RANGE, libero_state, quat2axisangle
 
@@ -122,6 +123,7 @@ class OpenpiPolicyConfig:
     timeout_s: float = 30.0  # connect (incl. the metadata frame) and each answer
     max_message_mb: float = 16.0  # a larger frame from the server closes the connection: an error
     requery_on_restore: bool = False  # a restored episode drops its queued actions: asks at once
+    prefetch_steps: int = 0  # ask this many steps before a chunk ends (`action_queue`); 0: wait
 
     def __post_init__(self):
         parts = urlsplit(self.url) if isinstance(self.url, str) else None
@@ -136,6 +138,7 @@ class OpenpiPolicyConfig:
             if not (isinstance(value, (int, float)) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
         parse_obs_keys(self.obs_keys)
+        check_prefetch(self.prefetch_steps, self.replan_steps)
 
 
 class OpenpiPolicy:
@@ -148,7 +151,8 @@ class OpenpiPolicy:
         self.server_metadata: dict | None = None
         self.server_timing: dict | None = None  # of the last answer
         self._ws = None
-        self._queue = ActionQueue(self.config.requery_on_restore)
+        cfg = self.config
+        self._queue = ActionQueue(cfg.requery_on_restore, cfg.replan_steps, cfg.prefetch_steps)
 
     # --- Policy ---------------------------------------------------------------------------------
     def reset(self, task: TaskSpec, seed: int) -> None:
@@ -157,7 +161,7 @@ class OpenpiPolicy:
             self._connect()
 
     def act(self, obs: Observation) -> np.ndarray:
-        return self._queue.next(lambda: self.infer(self.request(obs))[: self.config.replan_steps])
+        return self._queue.next(lambda: self.request(obs), self.infer)
 
     def get_state(self) -> object:
         return self._queue.get_state()
@@ -166,6 +170,7 @@ class OpenpiPolicy:
         self._queue.set_state(state)
 
     def close(self) -> None:
+        self._queue.close()
         if self._ws is not None:
             self._ws.close()
             self._ws = None

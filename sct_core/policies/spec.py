@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from sct_core.policies.action_queue import check_prefetch
 from sct_core.policies.registry import (
     POLICIES,
     POLICY_NAMES,
@@ -46,6 +47,10 @@ class PolicySpec:
     replan_steps: int | None = None
     """openpi / remote-oft: actions of each answered chunk executed before the server is asked again
     (default: openpi 5, as its LIBERO example; remote-oft the whole chunk, as OFT's LIBERO eval)."""
+    prefetch_steps: int = 0
+    """openpi / remote-oft: send the next request this many steps before a chunk's executed part
+    ends, so the server answers while the physics runs them; the policy then acts on an observation
+    up to N+1 steps old (a change of the method, off by default; docs/policies.md)."""
     policy_args: tuple[str, ...] = ()
     """Further policy options as name=value (e.g. timeout_s=10 deadline_s=60 for remote)."""
 
@@ -66,6 +71,11 @@ class PolicySpec:
                 raise ValueError(f"--replan-steps is for --policy {chunked}, not {self.name}")
             if self.replan_steps < 1:
                 raise ValueError(f"--replan-steps must be >= 1, got {self.replan_steps}")
+        if self.prefetch_steps:
+            if not (entry.needs_url and entry.chunked):
+                chunked = " or ".join(n for n, e in POLICIES.items() if e.needs_url and e.chunked)
+                raise ValueError(f"--prefetch-steps is for --policy {chunked}, not {self.name}")
+            check_prefetch(self.prefetch_steps, self.replan_steps)
         for arg in self.policy_args:
             if "=" not in arg:
                 raise ValueError(f"--policy-args entries must be name=value, got {arg!r}")
@@ -92,5 +102,7 @@ class PolicySpec:
             kw["suite"] = suite
         if self.replan_steps is not None:
             kw["replan_steps"] = self.replan_steps
+        if self.prefetch_steps:
+            kw["prefetch_steps"] = self.prefetch_steps
         kw.update(arg.split("=", 1) for arg in self.policy_args)
         return kw

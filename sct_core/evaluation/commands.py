@@ -4,9 +4,10 @@
     vla-sct sweep --param quality_threshold --values 0.55,0.65,0.75,0.85,0.95 --out results/sweep
 
 Every row (an ablation row or a sweep value) runs the same episodes (same tasks, initial states
-and seeds) starting from the same memory: the loaded `--memory` file plus the warm-up episodes of
-the bare policy on initial states disjoint from the evaluated ones (taken from the end of each
-task's list). Unless `--frozen-memory`, each row then learns online from its own successes.
+and seeds) starting from the same memory: the loaded `--memory` file, the demos of `--memory-demos`
+(`sct_core.demo_memory`), plus the warm-up episodes of the bare policy on initial states disjoint
+from the evaluated ones (taken from the end of each task's list). Unless `--frozen-memory`, each
+row then learns online from its own successes.
 
 Exit status of `eval` and `sweep` (every non-zero one comes with one line on stderr, its last):
 
@@ -44,6 +45,7 @@ from sct_core.evaluation.eval_plan import (
     run_settings,
     tasks_of,
     warmup_inits,
+    with_demos,
 )
 from sct_core.evaluation.interruption import FailFast, Interrupted, on_signals, signals_ignored
 from sct_core.evaluation.lock import OutputLock
@@ -80,10 +82,12 @@ def run_rows(
         )
         for name, modules, sct, extra in rows
     ]
+    memory, demos = with_demos(cfg, per_suite, memory)  # --memory-demos (before the warm-up)
     check_setup(cfg, rows, per_suite, memory)
     backend = make_backend(cfg.backend, cfg.workers, cfg.ray_address)  # an unreachable cluster too
     try:
-        store.check_settings(run_settings(cfg, rows))  # after the job lists: bad arguments leave no trace
+        # after the job lists: bad arguments leave no trace
+        store.check_settings(run_settings(cfg, rows, demos))
     except BaseException:
         backend.close()
         raise

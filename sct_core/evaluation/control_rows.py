@@ -87,5 +87,6 @@ def random_stop_pass(cfg, episodes: list[dict], run_rows) -> list[dict]:
         frozen_memory=True,
         save_memory=None,
         run=cfg.run.replace(warmup_episodes=0, modules="none", memory=None),
+        memory_demos=(),  # nothing reads the memory in this pass
     )
     return run_rows(second, [row])[0]

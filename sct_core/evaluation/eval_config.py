@@ -39,7 +39,11 @@ class EvalConfig:
     save_memory: Path | None = None
     """Save the memory of the last row (e.g. the full VLA-SCT row) here at the end."""
     frozen_memory: bool = False
-    """Do not learn from evaluation episodes (only the loaded memory and the warm-up)."""
+    """Do not learn from evaluation episodes (only the loaded memory, the demos and the warm-up)."""
+    memory_demos: tuple[Path, ...] = ()
+    """Demonstration datasets (`vla-sct collect` folders, or folders of them, e.g. one per suite)
+    whose demos seed the memory, replayed in this run's env with its features (before the warm-up,
+    after --memory); with --frozen-memory and --warmup-episodes 0 the rows use the demos alone."""
     round_size: int = 8
     """Episodes per round; the memory is merged between rounds (part of the result's definition)."""
     base_seed: int = 0

@@ -4,9 +4,14 @@ define the results (run.json), and the set-up checks that fail in one line befor
 
 from __future__ import annotations
 
+import json
+import sys
+from dataclasses import asdict
 from pathlib import Path
 
+from sct_core.atomic import atomic_write_text
 from sct_core.config import SCTConfig, config_to_dict
+from sct_core.demo_memory import TrailRule, build_demo_memory, check_demo_folders, demo_folders, memory_sha256
 from sct_core.envs.base import TaskSpec
 from sct_core.evaluation.eval_config import EvalConfig
 from sct_core.evaluation.jobs import STATES_DIR, EpisodeJob, close_stacks, stack_for
@@ -22,7 +27,10 @@ from sct_core.preflight import (
 )
 from sct_core.records import episode_seed
 from sct_core.stack import suite_tasks
-from sct_core.warmup import warmup_states
+from sct_core.warmup import bare_config, warmup_states
+
+# --memory-demos' memory and provenance, kept in the output folder so that a resume reuses them
+DEMO_MEMORY_FILE, DEMO_PROVENANCE_FILE = "demo_memory.npz", "demo_memory.json"
 
 
 def tasks_of(cfg: EvalConfig) -> list[tuple[str, list[TaskSpec]]]:
@@ -122,15 +130,21 @@ _NOT_DEFINING = (
     "sct",
     "run",
     "cameras",
+    "memory_demos",  # the folders go in as their provenance (`with_demos`)
 )
 
 
-def run_settings(cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]]) -> dict:
+def run_settings(
+    cfg: EvalConfig, rows: list[tuple[str, str, SCTConfig, dict]], demos: dict | None = None
+) -> dict:
+    """What defines the results (run.json); `demos`: --memory-demos' provenance (`with_demos`)."""
     own = {**vars(cfg.run), **vars(cfg)}
     # a permission, not a setting of the results (and earlier run.json files lack it)
     own["policy"] = {k: v for k, v in vars(cfg.run.policy).items() if k != "trust_remote_code"}
     own = {k: (str(v) if isinstance(v, Path) else v) for k, v in own.items() if k not in _NOT_DEFINING}
     own["policy"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in own["policy"].items()}
+    if demos is not None:  # absent otherwise, so that runs from before resume unchanged
+        own["memory_demos"] = demos
     return {**own, "rows": [[name, config_to_dict(sct), extra] for name, _, sct, extra in rows]}
 
 
@@ -146,13 +160,89 @@ def check_setup(cfg: EvalConfig, rows, per_suite, memory: ExperienceMemory) -> N
         check_writable(cfg.save_memory, "--save-memory")
     image_shape = (run.image_size, run.image_size, 3)
     for suite, tasks in per_suite:
-        try:
-            stack = stack_for(run.replace(suite=suite, modules="none"))
-        except Exception as exc:  # noqa: BLE001 - whatever breaks the set-up, say it once, here
-            raise SetupError(f"cannot set up the run (suite {suite}): {type(exc).__name__}: {exc}") from None
+        stack = _setup_stack(run, suite)
         for _, _, sct, _ in rows:
             check_cameras(stack.env.camera_names, sct)
             check_window(sct, tasks, run.max_steps)
             check_memory(memory, run.memory, features_for(stack.policy, sct).dim, image_shape)
     if cfg.workers > 1 or cfg.backend == "ray":
         close_stacks()  # the workers build their own
+
+
+def _setup_stack(run, suite: str):
+    """The main process's stack of `suite` (bare), or `SetupError` in one line."""
+    try:
+        return stack_for(run.replace(suite=suite, modules="none"))
+    except Exception as exc:  # noqa: BLE001 - whatever breaks the set-up, say it once, here
+        raise SetupError(f"cannot set up the run (suite {suite}): {type(exc).__name__}: {exc}") from None
+
+
+def with_demos(cfg: EvalConfig, per_suite, memory: ExperienceMemory) -> tuple[ExperienceMemory, dict | None]:
+    """`memory` with the demos of --memory-demos added (`sct_core.demo_memory`: replayed in this
+    run's env, v from its own feature extractor, the warm-up's memory rule), and their provenance
+    for run.json (None without the flag). Built once per output folder: a resume with the same
+    folders (same content hashes), tasks and settings loads it from there."""
+    if not cfg.memory_demos:
+        return memory, None
+    run = cfg.run
+    folders = demo_folders(cfg.memory_demos)
+    suites = [suite for suite, _ in per_suite]
+    check_demo_folders(folders, run.env, suites)
+    missing = [s for s in suites if s not in {f.suite for f in folders}]
+    if missing:
+        print(f"--memory-demos: no demos of suite {', '.join(missing)} (warm-up only there)", file=sys.stderr)
+    sct = bare_config(run.sct)
+    rule = TrailRule.of(sct)
+    tasks = dict(per_suite)
+    key = json.loads(
+        json.dumps(
+            {
+                "folders": [[str(f.path), f.source_sha256()] for f in folders],
+                "tasks": [t.key for _, ts in per_suite for t in ts],
+                "rule": asdict(rule),
+                "env": [run.env, run.image_size, run.render_quality, list(run.env_cameras())],
+                "features": [sct.feature_camera, sct.feature_size, sct.feature_grayscale],
+                "policy": {k: str(v) for k, v in vars(run.policy).items() if k != "trust_remote_code"},
+            }
+        )
+    )
+    built = _cached_demos(cfg.out, key)
+    if built is None:
+        from tqdm import tqdm
+
+        bar = tqdm(desc="demo memory", unit="demo", dynamic_ncols=True)
+
+        def replayer(suite: str):
+            stack = _setup_stack(run, suite)
+            return stack.env, features_for(stack.policy, sct), tasks[suite]
+
+        try:
+            demos, provenance = build_demo_memory(folders, replayer, rule, on_demo=lambda _: bar.update(1))
+        finally:
+            bar.close()
+        provenance["memory_sha256"] = memory_sha256(demos)
+        cfg.out.mkdir(parents=True, exist_ok=True)
+        demos.save(cfg.out / DEMO_MEMORY_FILE)
+        atomic_write_text(
+            cfg.out / DEMO_PROVENANCE_FILE, json.dumps({"key": key, "provenance": provenance}, indent=2)
+        )
+        built = demos, provenance
+    demos, provenance = built
+    out = copy_memory(memory)
+    out.merge(demos)
+    return out, provenance
+
+
+def _cached_demos(out: Path, key: dict) -> tuple[ExperienceMemory, dict] | None:
+    """The demo memory a run in `out` built with the same `key`, or None."""
+    meta, npz = out / DEMO_PROVENANCE_FILE, out / DEMO_MEMORY_FILE
+    if not (meta.is_file() and npz.is_file()):
+        return None
+    try:
+        saved = json.loads(meta.read_text())
+        memory = ExperienceMemory.load(npz)
+    except (OSError, ValueError):  # torn or damaged: build it again
+        return None
+    if saved.get("key") != key or memory_sha256(memory) != saved["provenance"].get("memory_sha256"):
+        return None
+    return memory, saved["provenance"]

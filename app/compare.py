@@ -18,7 +18,7 @@ import viser
 
 from app.compare_plots import ComparePlots
 from app.compare_scene import TwinScene
-from app.from_eval import episode_label
+from app.episode_labels import episode_label
 from sct_core.evaluation.compare_records import (
     EnvPool,
     Track,
@@ -30,6 +30,7 @@ from sct_core.evaluation.flips import read_run_episodes
 
 SOLO = ("both", "A", "B")
 AT_INTERVENTION = "intervention"  # open a pair at the first step where B's SCT acted
+AT_DIFFERENCE = "difference"  # open a pair at the step where A's and B's actions first differ
 
 
 def difference_text(a: Track, b: Track) -> tuple[int | None, str]:
@@ -112,7 +113,8 @@ class ComparePanel:
 
     def open_pair(self, line_a: dict, line_b: dict, step: int | str = 0):
         """Show `line_a` (of run A) against `line_b` (of run B) at the page's `step`
-        (`AT_INTERVENTION`: where B's SCT first acted)."""
+        (`AT_INTERVENTION`: where B's SCT first acted; `AT_DIFFERENCE`: where their executed
+        actions first differ, 0 when they never do or are not recorded)."""
         return self.submit(self._open, line_a, line_b, step)
 
     def close(self) -> None:
@@ -172,6 +174,8 @@ class ComparePanel:
         if step == AT_INTERVENTION:
             acted = b.first_intervention()
             step = 0 if acted is None else acted + 1
+        elif step == AT_DIFFERENCE:
+            step = 0 if self.first_diff is None else self.first_diff + 1
         marks = []
         if self.first_diff is not None:
             marks.append((self.first_diff + 1, f"≠ {self.first_diff + 1}"))

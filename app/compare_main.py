@@ -14,7 +14,7 @@ from pathlib import Path
 import tyro
 import viser
 
-from app.compare import AT_INTERVENTION, ComparePanel
+from app.compare import AT_DIFFERENCE, AT_INTERVENTION, ComparePanel
 from app.flip_view import FlipPanel
 from sct_core.errors import VlaSctError
 from sct_core.evaluation.flips import default_row, flip_grid, read_run_episodes
@@ -69,10 +69,12 @@ def _line(episodes: list[dict], episode_id: str, folder: Path) -> dict:
 def first_pair(
     cfg: CompareConfig, panel: ComparePanel, flips: FlipPanel | None
 ) -> tuple[dict, dict, int | str]:
-    """The pair shown at the start (ValueError for an unknown --episodes id)."""
+    """The pair shown at the start (ValueError for an unknown --episodes id): a flip cell where the
+    row's SCT first acted, any other pair where the two episodes' actions first differ."""
     eps_a, eps_b = panel.episodes
     if cfg.episodes:
-        return _line(eps_a, cfg.episodes[0], cfg.runs[0]), _line(eps_b, cfg.episodes[1], cfg.runs[1]), 0
+        a, b = _line(eps_a, cfg.episodes[0], cfg.runs[0]), _line(eps_b, cfg.episodes[1], cfg.runs[1])
+        return a, b, AT_DIFFERENCE
     if flips is not None:
         cells = sorted(flips.grid.cells, key=lambda c: c.cls in ("no intervention", "error"))
         if cells:
@@ -80,8 +82,8 @@ def first_pair(
     if cfg.runs[0] == cfg.runs[1]:
         if len(eps_a) < 2:
             raise ValueError(f"{cfg.runs[0]} holds one evaluated episode: nothing to compare it with")
-        return eps_a[0], eps_a[1], 0
-    return eps_a[0], eps_b[0], 0
+        return eps_a[0], eps_a[1], AT_DIFFERENCE
+    return eps_a[0], eps_b[0], AT_DIFFERENCE
 
 
 @dataclass
@@ -90,7 +92,11 @@ class ComparePage:
     flips: FlipPanel | None
 
 
-def build(server: viser.ViserServer, cfg: CompareConfig) -> ComparePage:
+def build(
+    server: viser.ViserServer, cfg: CompareConfig, pair: tuple[dict, dict] | None = None
+) -> ComparePage:
+    """The page; it opens `pair` (two JSONL lines of the runs, e.g. picked on the `--from` page)
+    at their first difference, else the pair `first_pair` names."""
     gui = server.gui
     gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
     flips_folder = gui.add_folder("Flips", expand_by_default=True) if cfg.flips is not None else None
@@ -100,7 +106,7 @@ def build(server: viser.ViserServer, cfg: CompareConfig) -> ComparePage:
     if flips_folder is not None:
         with flips_folder:
             flips = FlipPanel(server, cfg.flips, panel, cfg.row, cfg.baseline)
-    a, b, step = first_pair(cfg, panel, flips)
+    a, b, step = (*pair, AT_DIFFERENCE) if pair is not None else first_pair(cfg, panel, flips)
     panel.open_pair(a, b, step)
     return ComparePage(panel, flips)
 
@@ -118,12 +124,14 @@ def check(cfg: CompareConfig) -> None:
 
 
 @contextlib.contextmanager
-def serve(cfg: CompareConfig) -> Iterator[tuple[ComparePage, str]]:
+def serve(cfg: CompareConfig, pair: tuple[dict, dict] | None = None) -> Iterator[tuple[ComparePage, str]]:
+    """The page on `cfg.host:cfg.port` (0: a free one), showing `pair` first if given (`build`);
+    yields it and its URL, stops it on exit."""
     check_port_free(cfg.host, cfg.port)
     server = viser.ViserServer(host=cfg.host, port=cfg.port, label="vla-sct compare", verbose=False)
     page = None
     try:
-        page = build(server, cfg)
+        page = build(server, cfg, pair)
         yield page, f"http://{cfg.host}:{server.get_port()}"
     finally:
         if page is not None:

@@ -2,7 +2,9 @@
 and a sort; any of them opened as recorded (its recorded states replayed: exactly as it ran, on any
 machine) or re-simulated in the live scene from its recorded settings, seed and round memory
 (`sct_core.evaluation.evaluated_episodes`); the timeline and forks work on both. At the end of a
-re-simulation the page says whether its outcome and step count match the record."""
+re-simulation the page says whether its outcome and step count match the record. Any two of them
+(any rows, tasks, initial states) are marked as A and B and opened in the compare view
+(`app.compare_link`)."""
 
 from __future__ import annotations
 
@@ -13,6 +15,8 @@ from typing import Protocol
 
 import viser
 
+from app.compare_link import CompareLink, link_html
+from app.episode_labels import episode_label
 from sct_core.episode_states import load_states
 from sct_core.evaluation.evaluated_episodes import Replay, check, find_episode, list_episodes, run_spec
 from sct_core.evaluation.results import ResultsStore
@@ -67,14 +71,6 @@ def stop_word(line: dict) -> str:
     if not line["self_stopped"]:
         return "no"
     return "early" if line.get("early_stop") else "yes"
-
-
-def episode_label(line: dict) -> str:
-    """The dropdown's name of an evaluated episode (unique: row and episode id)."""
-    return (
-        f"{line['row']} #{line['index']}: {line['suite']}/{line['task_id']} init {line['init_state']}"
-        f" · {line['outcome']} in {line['steps']} · {line['episode_id']}"
-    )
 
 
 def select(
@@ -177,8 +173,15 @@ class EvaluatedControls(Protocol):
     def request_redraw(self, draw) -> None: ...
 
 
+def pair_text(a: dict | None, b: dict | None) -> str:
+    """The pair marked for the compare view."""
+    names = (html.escape(episode_label(x)) if x else "(none: pick one, press as A / as B)" for x in (a, b))
+    return "\n\n".join(f"**{side}**: {name}" for side, name in zip("AB", names, strict=True))
+
+
 class EvaluatedPanel:
-    """The folder's episodes: filter by outcome and row, sort, pick one and **Open** it."""
+    """The folder's episodes: filter by outcome and row, sort, pick one and **Open** it; mark any
+    two as A and B and **Compare** them."""
 
     def __init__(self, server: viser.ViserServer, controls: EvaluatedControls, folder: Path):
         gui = server.gui
@@ -200,12 +203,26 @@ class EvaluatedPanel:
             "Re-simulate", hint="run it again from its settings, seed and memory (exact only on its CPU)"
         )
         self.status = gui.add_markdown(" ")
+        # any two episodes, each picked under its own filter: the chosen one is marked A or B
+        self.mark = gui.add_button_group(
+            "Compare", ("as A", "as B"), hint="mark the chosen episode as A or B of a comparison"
+        )
+        self.pair = {"A": self.episodes[0], "B": self.episodes[min(1, len(self.episodes) - 1)]}
+        self.pair_view = gui.add_markdown(pair_text(self.pair["A"], self.pair["B"]))
+        self.compare = gui.add_button(
+            "Compare A and B",
+            hint="both side by side on one timeline (a page of its own), at their first difference",
+        )
+        self.compare_view = gui.add_html(" ")
+        self.link = CompareLink(self.folder, server.get_host())
         self.table = gui.add_html(" ")
         self._shown: dict[str, dict] = {}
         for widget in (self.outcome, self.row, self.sort):
             widget.on_update(lambda _: controls.request_redraw(self.refresh))
         self.open.on_click(lambda _: self._open(controls, resimulate=False))
         self.resimulate.on_click(lambda _: self._open(controls, resimulate=True))
+        self.mark.on_click(lambda event: self._mark(controls, event.target.value))
+        self.compare.on_click(lambda _: controls.request_redraw(self.open_compare))
         self.refresh()
 
     def refresh(self) -> None:
@@ -218,6 +235,33 @@ class EvaluatedPanel:
         line = self._shown.get(self.choice.value)
         if line is not None:
             controls.request_open_evaluated(self.folder, line["episode_id"], line["row"], resimulate)
+
+    def _mark(self, controls: EvaluatedControls, which: str) -> None:
+        line = self._shown.get(self.choice.value)
+        if line is not None:
+            controls.request_redraw(lambda: self.set_pair(which[-1], line))
+
+    def set_pair(self, side: str, line: dict) -> None:
+        """Mark `line` as episode `side` ("A" or "B") of the comparison (on the loop thread)."""
+        self.pair[side] = line
+        self.pair_view.content = pair_text(self.pair["A"], self.pair["B"])
+
+    def open_compare(self) -> str:
+        """Open the marked pair in the compare view (on the loop thread); its page's URL."""
+        a, b = self.pair["A"], self.pair["B"]
+        self.compare_view.content = "<small>opening the compare view…</small>"
+        try:
+            url = self.link.open(a, b)
+        except (ValueError, OSError) as exc:  # a folder changed since the page opened: one line
+            self.compare_view.content = (
+                f"<small>cannot open the compare view: {html.escape(str(exc))}</small>"
+            )
+            raise
+        self.compare_view.content = link_html(url, self.link.port)
+        return url
+
+    def close(self) -> None:
+        self.link.close()
 
     def show_status(self, text: str) -> None:
         self.status.content = text

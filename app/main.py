@@ -155,6 +155,8 @@ def serve(cfg: AppConfig) -> Iterator[tuple[Session, str]]:
             yield session, f"http://{cfg.host}:{server.get_port()}"
         finally:
             session.close()
+            if session.view.page.evaluated is not None:  # --from: its compare page, if opened
+                session.view.page.evaluated.close()
     finally:
         server.stop()
 

@@ -27,10 +27,16 @@ TIMEOUT_MS = 120_000
 
 @contextlib.contextmanager
 def open_page(
-    url: str, width: int = 1600, height: int = 1000, executable: str = CHROMIUM, ready: str | None = "Step"
+    url: str,
+    width: int = 1600,
+    height: int = 1000,
+    executable: str = CHROMIUM,
+    ready: str | None = "Step",
+    extra_args: tuple[str, ...] = (),
 ) -> Iterator:
     """Yield a Playwright page showing `url` once its canvas and GUI panel are there (the panel
-    counts as there when the button named `ready` shows; None: do not wait for one)."""
+    counts as there when the button named `ready` shows; None: do not wait for one);
+    `extra_args`: more Chromium flags."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError as exc:  # the [test] extra
@@ -40,7 +46,7 @@ def open_page(
             profile,
             executable_path=executable,
             headless=True,
-            args=list(ARGS),
+            args=[*ARGS, *extra_args],
             viewport={"width": width, "height": height},
         )
         try:

@@ -15,6 +15,10 @@ the action to execute and everything the step record needs to explain it.
   images > tau) decides the stop. A stop refers to the observation passed in: the runner then
   withholds the action.
 
+The feature v of `obs` (`sct_core.features.feature_of`) is computed when first read: by a module
+at its step, or by the memory when a successful episode's steps are stored; other steps never
+draw its camera frame.
+
 The modules are chosen by name from `sct_core.sct_modules.registry` and called through the
 Protocols of `sct_core.sct_modules.base`; the controller keeps what every choice shares (the
 scores, the module switches, the gripper rule, the displacement, the control conditions).
@@ -31,6 +35,7 @@ from sct_core.config import SCTConfig, config_to_dict
 from sct_core.control_conditions import draw_stop_step, shuffled_actions
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec, validate_action
 from sct_core.events import EventKind, StepEvent
+from sct_core.features import LazyFeature, feature_of
 from sct_core.memory import ExperienceMemory
 from sct_core.policies.base import FeatureExtractor
 from sct_core.records import LWMEDiagnostics, TerminationDiagnostics
@@ -50,8 +55,14 @@ class ControllerDecision:
     termination: TerminationDiagnostics | None  # None when module C is off
     stop: bool
     displacement: np.ndarray  # (3,) metres: accumulated sum of pos_scale * (final - original)[:3]
-    feature: np.ndarray  # visual feature v of `obs` (the memory stores it for successful episodes)
+    # v of `obs` on demand (the memory stores it for successful episodes; `sct_core.features`)
+    lazy_feature: LazyFeature
     events: tuple[StepEvent, ...] = ()
+
+    @property
+    def feature(self) -> np.ndarray:
+        """The visual feature v of `obs` (computed now if no module read it at its step)."""
+        return self.lazy_feature.value
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -219,7 +230,7 @@ class SCTController:
         cfg = self._cfg
         action = validate_action(policy_action)
         self._record_pose(obs)
-        feature = np.asarray(self.features(obs), dtype=np.float32)
+        feature = feature_of(self.features, obs)  # v when a module (or the memory) reads it
         scored = self._evaluate()
         ctx = StepContext(
             t=self._t,
@@ -228,7 +239,7 @@ class SCTController:
             obs=obs,
             action=action,
             closing=bool(action[6] > 0),
-            feature=feature,
+            lazy_feature=feature,
             memory=self.memory,
             spec=self._spec,
             scores=self._scores,
@@ -263,7 +274,7 @@ class SCTController:
             termination=termination,
             stop=stop,
             displacement=self._displacement.copy(),
-            feature=feature,
+            lazy_feature=feature,
             events=tuple(events),
         )
 

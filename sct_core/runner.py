@@ -288,7 +288,9 @@ class Episode(Finishing):
         return self.result
 
     def memory_delta(self) -> ExperienceMemory:
-        """What this finished episode adds to the experience memory (empty unless it succeeded)."""
+        """What this finished episode adds to the experience memory (empty unless it succeeded).
+        Its features are computed here (`MemoryTrail.delta`): call it before the env is closed or
+        moves to another LIBERO task."""
         scope = self.controller.config.memory_scope
         return self._trail.delta(self.task.key, self.result.outcome == "success", scope)
 
@@ -330,7 +332,7 @@ class Episode(Finishing):
             return  # nothing was executed: the step adds nothing to the memory
         cfg = self.controller.config
         self._trail.add(
-            decision.feature,
+            decision.lazy_feature,  # v is computed in memory_delta, for a success's stored steps
             decision.final_action,
             decision.original_action[6],
             goal,

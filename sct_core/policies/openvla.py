@@ -181,6 +181,12 @@ class OpenVLAPolicy:
             self._feature_cache = (obs, self._image_features(self._preprocess(obs)))
         return self._feature_cache[1]
 
+    def cached_features(self, obs: Observation) -> np.ndarray | None:
+        """`features(obs)` if at hand without a model call (the last act's, taken inside its
+        forward), else None: then `features(obs)` runs the backbone on `obs`, now or later alike."""
+        cache = self._feature_cache
+        return cache[1] if cache is not None and cache[0] is obs else None
+
     @property
     def feature_dim(self) -> int:
         """Size F of `features(obs)` (read by `sct_core.features.PolicyFeatures`)."""

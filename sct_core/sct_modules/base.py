@@ -7,10 +7,11 @@ Every control step `SCTController.step` builds one `StepContext` and calls, in t
    `Gate.after_action(ctx)` (close the window when it is done);
 3. `Terminator.decide(ctx)` (module C on): the stop and its diagnostics.
 
-Events go to `ctx.event(...)`. Modules are built with no arguments and read their settings from
-`ctx.config` at every call, so a config change applies from the next step. What an episode
-changes lives in the attributes named by `Module.STATE` (immutable values), which
-`get_state`/`set_state` copy for forks (`SCTController.get_state`).
+Events go to `ctx.event(...)`. `ctx.feature` (v) is computed when a module first reads it, so a
+module that does not read it costs no camera frame. Modules are built with no arguments and read
+their settings from `ctx.config` at every call, so a config change applies from the next step.
+What an episode changes lives in the attributes named by `Module.STATE` (immutable values),
+which `get_state`/`set_state` copy for forks (`SCTController.get_state`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from sct_core.events import EventKind, StepEvent
+from sct_core.features import LazyFeature
 
 if TYPE_CHECKING:
     from sct_core.config import SCTConfig
@@ -40,12 +42,21 @@ class StepContext:
     obs: Observation  # what the policy acted on
     action: np.ndarray  # (7,) the policy's action, validated
     closing: bool  # the gripper is commanded closed (action[6] > 0)
-    feature: np.ndarray  # visual feature v of `obs`
+    lazy_feature: LazyFeature  # v of `obs` on demand (read `feature`); an array is taken as it is
     memory: ExperienceMemory  # the memory this module reads
     spec: ActionSpec
     scores: TrajectoryScores | None  # the latest trajectory evaluation (None: window not full)
     new_scores: bool  # `scores` were computed at this step
     events: list[StepEvent]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.lazy_feature, LazyFeature):
+            object.__setattr__(self, "lazy_feature", LazyFeature.known(self.lazy_feature))
+
+    @property
+    def feature(self) -> np.ndarray:
+        """The visual feature v of `obs`, computed on the first read at this step."""
+        return self.lazy_feature.value
 
     def event(self, kind: EventKind, text: str, **data: object) -> None:
         self.events.append(StepEvent(kind, self.t, text, data))

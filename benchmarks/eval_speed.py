@@ -9,8 +9,9 @@ Figures (embedded `--suite spatial`, task 0; per control step unless said otherw
 - model call: one tiny-VLA `predict_chunk` (preprocessed inputs; per action: / open-loop steps);
 - SCT: `SCTController.step` (features, scoring, gate, LWME, termination) with 1 k and 20 k memory
   pairs, gate opened every step, images read before timing (no rendering in it);
-- eval: `Episode.step()` wall time of the tiny VLA, modules none and all, `--record none`, one
-  process (what one `--workers 1` worker does per step), with its policy / SCT / env split;
+- eval: whole episodes of the tiny VLA, modules none and all (successes) and none on a failed
+  episode, `--record none`, one process (what one `--workers 1` worker does per step):
+  `Episode.step()` plus the episode's memory delta, with the policy / SCT / env / memory split;
 - start-up: `vla-sct eval` wall time minus its episodes' wall time (imports, model load, plan);
 - app: steps/s of the live app (scripted stand-in, its default cameras and recording) without a
   browser and with one headless Chromium client (Playwright, executable /usr/bin/chromium).
@@ -199,31 +200,46 @@ def sct_cost(sizes: tuple[int, ...], steps: int) -> dict[int, float]:
     return out
 
 
-def eval_steps(rows: tuple[str, ...], steps: int, pairs: int) -> dict[str, dict[str, float]]:
-    """Per-step wall time of `Episode.step()` with the tiny VLA for each modules row (one stack,
-    as one eval worker; `--record none`), and the runner's own policy / SCT / env split. The
-    memory: `pairs` synthetic pairs of the policy's features and the task's success frames."""
+EVAL_ROWS = (  # (label, modules row, initial states of task 0, step cap)
+    ("none", "none", range(100), None),  # the tiny VLA succeeds on task 0's states 0-5 (48-58 steps)
+    ("all", "all", range(100), None),
+    ("none, a failed episode", "none", (48,), None),  # 220 steps, failed (docs/results, n3)
+)
+
+
+def eval_steps(rows, steps: int, pairs: int) -> dict[str, dict[str, float]]:
+    """Per-step wall time of whole episodes of the tiny VLA for each of `rows` (`EVAL_ROWS`), one
+    stack as one eval worker, `--record none`: `Episode.step()` plus each finished episode's
+    `memory_delta()` (where v of a success's steps is computed since v on demand), over the
+    episodes of the row's states until `steps` steps are done; with the runner's policy / SCT /
+    env split, the memory delta's share and the frames drawn per step. The memory: `pairs`
+    synthetic pairs of the policy's features and the task's success frames."""
     import numpy as np
 
     from sct_core.policies.spec import PolicySpec
     from sct_core.records import episode_seed
     from sct_core.stack import RunSpec, build_stack
 
-    spec = RunSpec(suite=SUITE, policy=PolicySpec(name="tinyvla"), record="none", max_steps=steps)
+    spec = RunSpec(suite=SUITE, policy=PolicySpec(name="tinyvla"), record="none")
     out = {}
     with build_stack(spec.replace(modules="none")) as stack:
         task = stack.task(TASK)
         frames = _scene_frames(stack.env)
         dim = np.asarray(stack.features(stack.env.reset(TASK, 0))).size
         memory = synthetic_memory(task.key, pairs, dim, frames)
-        for row in rows:
+        counter = getattr(stack.env, "_frames", None)  # the env's frame counter (`FrameCache.draws`)
+        for label, row, states, cap in rows:
             controller = stack.new_controller(spec.replace(modules=row).controller_config(), memory)
-            walls, parts, k = [], {"policy": [], "sct": [], "env": []}, 0
-            clock = PhysicsClock(stack.env)
-            while len(walls) < steps:
-                ep = stack.episode(TASK, k, episode_seed(SUITE, TASK, k, 0), controller=controller)
+            walls, parts, deltas, outcomes = [], {"policy": [], "sct": [], "env": []}, [], []
+            clock, draws0 = PhysicsClock(stack.env), getattr(counter, "draws", 0)
+            for k in states:
+                if len(walls) >= steps:
+                    break
+                ep = stack.episode(
+                    TASK, k, episode_seed(SUITE, TASK, k, 0), controller=controller, max_steps=cap
+                )
                 ep.start()
-                while not ep.done and len(walls) < steps:
+                while not ep.done:
                     t0 = time.perf_counter()
                     record = ep.step()
                     walls.append(time.perf_counter() - t0)
@@ -231,10 +247,16 @@ def eval_steps(rows: tuple[str, ...], steps: int, pairs: int) -> dict[str, dict[
                         raise RuntimeError(ep.result.error)
                     for part in parts:
                         parts[part].append(record.timings[part])
-                k += 1
+                t0 = time.perf_counter()
+                ep.memory_delta()
+                deltas.append(time.perf_counter() - t0)
+                outcomes.append(ep.result.outcome)
             del stack.env._physics_steps  # the clock's wrapper: the next row times its own
-            out[row] = {"step_ms": 1e3 * statistics.fmean(walls), "floor_ms": clock.ms()}
-            out[row] |= {f"{p}_ms": 1e3 * statistics.fmean(v) for p, v in parts.items()}
+            n = len(walls)
+            out[label] = {"step_ms": 1e3 * (sum(walls) + sum(deltas)) / n, "floor_ms": clock.ms()}
+            out[label] |= {f"{p}_ms": 1e3 * statistics.fmean(v) for p, v in parts.items()}
+            out[label] |= {"memory_ms": 1e3 * sum(deltas) / n, "steps": n, "outcomes": outcomes}
+            out[label]["frames_per_step"] = (getattr(counter, "draws", 0) - draws0) / n
     return out
 
 
@@ -301,6 +323,9 @@ def table(m: dict) -> list[tuple[str, str, str, str]]:
     ev = m["eval"]
     for name, v in ev.items():
         split = f"policy {v['policy_ms']:.1f} / SCT {v['sct_ms']:.1f} / env {v['env_ms']:.1f}"
+        if "memory_ms" in v:
+            split += f" / memory {v['memory_ms']:.1f}; {v['frames_per_step']:.2f} frames"
+            split += f"; {v['outcomes'].count('success')}/{len(v['outcomes'])} success"
         rows.append(
             row(
                 f"eval step, tiny VLA, modules {name}",
@@ -353,7 +378,7 @@ def main() -> None:
     m["env"] = env_rates(steps)
     m["model"] = model_call(10 if q else 50)
     m["sct_ms"] = sct_cost((1000, 20000), 30 if q else 150)
-    m["eval"] = eval_steps(("none", "all"), 40 if q else 200, 1000)
+    m["eval"] = eval_steps(EVAL_ROWS if not q else EVAL_ROWS[:2], 40 if q else 200, 1000)
     with tempfile.TemporaryDirectory() as tmp:
         if "startup" not in args.skip:
             m["startup"] = startup(Path(tmp))

@@ -14,6 +14,8 @@ import viser
 from mjviser import ViserMujocoScene
 
 from app.action_arrows import ActionArrows
+from app.display_scene import DisplaySettings, DisplayStats, display_model, model_key
+from app.display_scene_cache import DisplaySceneCache
 from sct_core.envs.base import SceneInfo
 from sct_core.rotations import quat_to_matrix
 
@@ -33,6 +35,8 @@ GATE_LABEL_OFFSET = (0.0, 0.0, 0.06)
 # face with intensity / pi of its colour, so a face no other light reaches draws at about a third
 # of its colour (linear; mid grey on screen for a white wall).
 AMBIENT_INTENSITY = 1.0
+# The note saying what the 3-D view simplified sits this far (m) under the first view's target.
+DISPLAY_NOTE_BELOW = 0.12
 
 
 def camera_pose(
@@ -114,37 +118,69 @@ def matte(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
 
 
 class _MatteScene:
-    """`server.scene` as mjviser sees it: the same scene, its meshes made `matte` on the way."""
+    """`server.scene` as mjviser sees it: the same scene, its meshes made `matte` and turned into
+    glTF here (`add_glb` / `add_batched_glb`, as viser's trimesh methods do), each payload kept in
+    `glbs` for the disk cache; a payload in `cached` for the node's name and vertex count is sent
+    as it is (no conversion). `exported` counts the meshes converted."""
 
-    def __init__(self, scene):
+    def __init__(self, scene, cached: dict[str, tuple[bytes, int]] | None = None):
         self._scene = scene
+        self._cached = cached or {}
+        self.glbs: dict[str, tuple[bytes, int]] = {}
+        self.exported = 0
 
     def __getattr__(self, name: str):
         return getattr(self._scene, name)
 
-    def add_mesh_trimesh(self, name: str, mesh: trimesh.Trimesh, *args, **kwargs):
-        return self._scene.add_mesh_trimesh(name, matte(mesh), *args, **kwargs)
+    def _glb(self, name: str, mesh: trimesh.Trimesh) -> bytes:
+        hit = self._cached.get(name)
+        if hit is not None and hit[1] == len(mesh.vertices):
+            self.glbs[name] = hit
+            return hit[0]
+        glb = matte(mesh).export(file_type="glb")
+        self.exported += 1
+        self.glbs[name] = (glb, len(mesh.vertices))
+        return glb
 
-    def add_batched_meshes_trimesh(self, name: str, mesh: trimesh.Trimesh, *args, **kwargs):
-        return self._scene.add_batched_meshes_trimesh(name, matte(mesh), *args, **kwargs)
+    def add_mesh_trimesh(self, name: str, mesh: trimesh.Trimesh, **kwargs):
+        return self._scene.add_glb(name, self._glb(name, mesh), **kwargs)
+
+    def add_batched_meshes_trimesh(self, name, mesh, batched_wxyzs, batched_positions, **kwargs):
+        return self._scene.add_batched_glb(
+            name, self._glb(name, mesh), batched_wxyzs, batched_positions, **kwargs
+        )
 
 
 class _MatteServer:
     """The viser server handed to mjviser (it has no option for the material): `_MatteScene`."""
 
-    def __init__(self, server: viser.ViserServer):
+    def __init__(self, server: viser.ViserServer, scene: _MatteScene | None = None):
         self._server = server
-        self.scene = _MatteScene(server.scene)
+        self.scene = scene if scene is not None else _MatteScene(server.scene)
 
     def __getattr__(self, name: str):
         return getattr(self._server, name)
 
 
 class SceneView:
-    """Owns the 3-D scene of one viser server. Not thread-safe: the session calls it under its lock."""
+    """Owns the 3-D scene of one viser server. Not thread-safe: the session calls it under its lock.
 
-    def __init__(self, server: viser.ViserServer):
+    The scene is drawn from a simplified copy of the env's model (`app.display_scene`: smaller
+    textures, fewer faces per mesh; the env's model, its physics and the policy's camera images
+    are untouched), its converted meshes kept in `cache` for the next start."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        display: DisplaySettings | None = None,
+        cache: DisplaySceneCache | None = None,
+    ):
         self.server = server
+        self.display = display if display is not None else DisplaySettings()
+        self.cache = cache if cache is not None else DisplaySceneCache()
+        self.display_stats: DisplayStats | None = None
+        self.conversions = 0  # meshes converted to glTF (not found in the cache), all builds
+        self.cache_hit = False  # the last build found its converted meshes in the cache
         self.mujoco: ViserMujocoScene | None = None
         self._model: mujoco.MjModel | None = None
         self._mocap_bodies = np.zeros(0, dtype=int)
@@ -166,7 +202,22 @@ class SceneView:
             return False
         self.server.scene.reset()
         self.server.scene.set_up_direction("+z")
-        self.mujoco = ViserMujocoScene(_MatteServer(self.server), model, num_envs=1)
+        status = self.server.scene.add_label(
+            "/sct/loading", "building the 3-D view...", position=tuple(float(x) for x in model.stat.center)
+        )
+        key = model_key(model, info.hidden_geom_groups, self.display)
+        cached = self.cache.load(key)
+        shown, self.display_stats = display_model(model, info.hidden_geom_groups, self.display)
+        scene = _MatteScene(self.server.scene, cached)
+        self.mujoco = ViserMujocoScene(_MatteServer(self.server, scene), shown, num_envs=1)
+        self.conversions += scene.exported
+        self.cache_hit = cached is not None and scene.exported == 0
+        if scene.exported:
+            try:
+                self.cache.save(key, scene.glbs)
+            except OSError:  # a read-only cache folder: the next start converts again
+                pass
+        status.remove()
         self._light_rendering()
         # Our overlays are in world coordinates: the scene must not follow a robot link.
         self.mujoco.camera_tracking_enabled = False
@@ -182,9 +233,23 @@ class SceneView:
         # Bodies driven by mocap are drawn from mocap arrays, ordered by mocap id.
         ids = np.flatnonzero(model.body_mocapid >= 0)
         self._mocap_bodies = ids[np.argsort(model.body_mocapid[ids])]
-        self._set_camera(model, body_xpos, body_xquat)
+        look_at = self._set_camera(model, body_xpos, body_xquat)
+        self._show_display_note(look_at)
         self._add_overlays()
         return True
+
+    def _show_display_note(self, look_at: tuple[float, float, float]) -> None:
+        """Say in the scene, under the point the first view looks at, what was simplified for
+        display (nothing when nothing was)."""
+        st = self.display_stats
+        if st is None or (st.faces_after, st.texture_side_after) == (st.faces_before, st.texture_side_before):
+            return
+        self.server.scene.add_label(
+            "/sct/display_note",
+            f"3-D view only: {st.faces_after // 1000}k of {st.faces_before // 1000}k faces, textures "
+            f"<= {st.texture_side_after} px (physics and policy camera: full scene)",
+            position=(look_at[0], look_at[1], look_at[2] - DISPLAY_NOTE_BELOW),
+        )
 
     def _light_rendering(self) -> None:
         """Lighting a browser without a GPU can draw: under software WebGL, viser's cascaded shadow
@@ -200,13 +265,14 @@ class SceneView:
         self.server.scene.configure_environment_map(None)
         self.server.scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_INTENSITY)
 
-    def _set_camera(self, model: mujoco.MjModel, body_xpos: np.ndarray, body_xquat: np.ndarray) -> None:
+    def _set_camera(self, model: mujoco.MjModel, body_xpos: np.ndarray, body_xquat: np.ndarray) -> tuple:
         position, look_at = (tuple(float(x) for x in v) for v in camera_pose(model, body_xpos, body_xquat))
         self.server.initial_camera.position = position
         self.server.initial_camera.look_at = look_at
         for client in self.server.get_clients().values():
             client.camera.position = position
             client.camera.look_at = look_at
+        return look_at
 
     def _add_overlays(self) -> None:
         scene = self.server.scene

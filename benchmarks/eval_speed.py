@@ -203,7 +203,7 @@ def sct_cost(sizes: tuple[int, ...], steps: int) -> dict[int, float]:
 EVAL_ROWS = (  # (label, modules row, initial states of task 0, step cap)
     ("none", "none", range(100), None),  # the tiny VLA succeeds on task 0's states 0-5 (48-58 steps)
     ("all", "all", range(100), None),
-    ("none, a failed episode", "none", (48,), None),  # 220 steps, failed (docs/results, n3)
+    ("none, a failed episode", "none", (7,), None),  # fails (220 steps) at its seed, 1 torch thread
 )
 
 

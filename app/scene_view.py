@@ -146,6 +146,10 @@ class _MatteScene:
         return self._scene.add_glb(name, self._glb(name, mesh), **kwargs)
 
     def add_batched_meshes_trimesh(self, name, mesh, batched_wxyzs, batched_positions, **kwargs):
+        # mjviser asks big meshes for levels of detail, which the browser computes when the mesh
+        # arrives (a mesh simplification per mesh, in JavaScript); the display copy is simplified
+        # already (`app.display_scene`), so it is drawn as it is
+        kwargs["lod"] = "off"
         return self._scene.add_batched_glb(
             name, self._glb(name, mesh), batched_wxyzs, batched_positions, **kwargs
         )

@@ -83,16 +83,21 @@ def chromium_cpu() -> float:
 
 
 def scene_drawn(page, threshold: float = 0.2) -> tuple[bool, bytes]:
-    """Whether the canvas shows more than `threshold` of its pixels off the plain background."""
+    """Whether the largest canvas (the 3-D view) has more than `threshold` of its pixels off
+    viser's white background (the LIBERO floor and walls fill most of the first view)."""
     import io
 
     import numpy as np
     from PIL import Image
 
-    png = page.locator("canvas").first.screenshot()
+    box = page.evaluate(
+        "() => { const c = [...document.querySelectorAll('canvas')].sort((a, b) =>"
+        " b.width * b.height - a.width * a.height)[0]; const r = c.getBoundingClientRect();"
+        " return {x: r.x, y: r.y, width: r.width, height: r.height}; }"
+    )
+    png = page.screenshot(clip=box, animations="disabled")
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    background = np.median(img[:4, :4].reshape(-1, 3), axis=0)
-    off = np.abs(img - background).sum(axis=2) > 30
+    off = (255 - img).sum(axis=2) > 40
     return bool(off.mean() > threshold), png
 
 
@@ -131,12 +136,17 @@ def child(out: str, suite: str, at_start: bool, browser: bool, shots: str | None
             with open_page(url, ready="Step") as page:
                 marks["GUI panel shown in Chromium"] = since()
                 dismiss_notifications(page)
+                polls = 0
                 while True:
                     drawn, png = scene_drawn(page)
+                    polls += 1
+                    if shots and polls == 1:
+                        Path(shots, f"start{k}-first-poll.png").write_bytes(png)
                     if drawn or time.perf_counter() - t0w > 900:
                         break
                     time.sleep(0.5)
                 marks["3-D scene drawn in Chromium"] = since()
+                info["scene_polls"] = polls
                 if shots:
                     Path(shots, f"start{k}-scene.png").write_bytes(png)
                 before = len(session.episode.records)
@@ -179,7 +189,7 @@ def table(runs: list[dict]) -> str:
             cells.append(f"{v[0]:.1f} / {v[1]:.1f}" if v else "-")
         kind = "phase: " if label in runs[0]["phases"] else ""
         lines.append(f"| {kind}{label} | " + " | ".join(cells) + " |")
-    for key in ("chromium_cpu_s", "conversions", "cache_hit", "memory_images", "load"):
+    for key in ("chromium_cpu_s", "scene_polls", "conversions", "cache_hit", "memory_images", "load"):
         lines.append(
             f"| {key} | "
             + " | ".join(

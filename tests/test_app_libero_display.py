@@ -184,6 +184,14 @@ def test_a_cached_payload_for_other_geometry_is_not_sent(model, tmp_path, server
     assert view.conversions == 1 and _glbs(server)[name] != b"not a glb"
 
 
+def test_the_browser_is_not_asked_for_levels_of_detail(model, tmp_path, server):
+    """mjviser asks for them on a mesh of > 2000 vertices (the 20480-face sphere, kept whole here)."""
+    _build(server, model, DisplaySceneCache(tmp_path), DisplaySettings(texture_side=64, mesh_faces=0))
+    nodes = server.scene._handle_from_node_name.values()
+    ball = [h for h in nodes if isinstance(h, viser.BatchedGlbHandle) and "ball" in h.name]
+    assert ball and all(h.lod == "off" for h in ball)
+
+
 def test_settings_are_validated():
     with pytest.raises(ValueError, match="texture_side"):
         DisplaySettings(texture_side=-1)

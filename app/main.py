@@ -65,9 +65,10 @@ class AppConfig:
     port: int = 8080
     """Port of the page (0: any free port)."""
     warmup_at_start: bool | None = None
-    """Warm the memory up before the page is usable when it is empty (None: yes on the embedded
-    env; no on LIBERO, where the episodes take minutes on a 2-core host: the page opens at once and
-    the Memory tab's Warm up fills the memory on demand, saved for every later start)."""
+    """Warm an empty memory up at the start, in a process beside the page (usable meanwhile; the
+    memory is swapped in between two steps when ready, the log says from which step). None: yes on
+    the embedded env; no on LIBERO, where the episodes take minutes on a 2-core host: the Memory
+    tab's Warm up fills the memory on demand, saved for every later start."""
     learn_online: bool = False
     """Add each successful episode to the memory (off: re-runs see the same memory)."""
     scene_hz: float = SCENE_HZ
@@ -203,8 +204,9 @@ def started(cfg: AppConfig, session: Session, unreachable: str | None, prog: str
         session.view.show_error(unreachable)
     elif cfg.run.warmup_episodes > 0 and session.needs_warm_up():
         at_start = cfg.warmup_at_start if cfg.warmup_at_start is not None else cfg.run.env != "libero"
-        if at_start:
-            session.requests.request_warm_up()
+        if at_start:  # beside the page, which is usable meanwhile (`app.warmup_background`)
+            session.warm_up_beside = True
+            session.warm_up_in_background()
         else:
             session.view.show_note(LAZY_MEMORY_NOTE)
     return True

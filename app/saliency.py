@@ -2,8 +2,11 @@
 (the tiny VLA, a local OpenVLA), drawn over the camera tile.
 
 The maps come from `sct_core.policies.saliency` (gradient x input on the observation the policy
-acted on); the session computes them on its worker thread after a step, at most once per
-`interval_s` while playing (every single step when paused), and `AppView` draws the result.
+acted on); the session computes them on its worker thread after a step (every single step when
+paused) and `AppView` draws the result. While playing, at most once per `interval_s` and, since a
+map is a forward and a backward pass of the model (several steps' worth of the loop's time on a
+loaded 2-core host), at most `BUDGET` of the wall time: after a map that took c seconds the next
+is due c / BUDGET seconds after it began (issue 26 point 13: Saliency on kept >= 10 steps/s).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import viser
 from sct_core.envs.base import ACTION_NAMES, Observation
 
 GUI_INTERVAL_S = 0.1  # the gauges' pace: one map per redraw at most
+BUDGET = 1 / 3  # the share of the wall time maps may take while playing
 
 
 def unsupported(policy: object) -> str | None:
@@ -31,12 +35,20 @@ def unsupported(policy: object) -> str | None:
 class SaliencyOverlay:
     """Toggle state and pace; `compute` returns the overlaid camera frame or None."""
 
-    def __init__(self, interval_s: float = GUI_INTERVAL_S, clock: Callable[[], float] = time.perf_counter):
+    def __init__(
+        self,
+        interval_s: float = GUI_INTERVAL_S,
+        clock: Callable[[], float] = time.perf_counter,
+        budget: float = BUDGET,
+    ):
+        if not 0 < budget <= 1:
+            raise ValueError(f"budget must be in (0, 1], got {budget}")
         self.on = False
         self.dim = 0
         self.interval_s = interval_s
         self.clock = clock
-        self._last = -math.inf
+        self.budget = budget
+        self._due = -math.inf  # when the next map may be computed while playing
 
     def compute(self, policy, obs: Observation, camera: str, force: bool = False) -> np.ndarray | None:
         """The `camera` frame of `obs` with the map of action dimension `dim` over it; None when
@@ -46,10 +58,10 @@ class SaliencyOverlay:
         now = self.clock()
         if not self.on or obs is None or camera not in obs.images:
             return None
-        if not force and now - self._last < self.interval_s:
+        if not force and now < self._due:
             return None
-        self._last = now
         maps = action_saliency(policy, obs, self.dim)
+        self._due = now + max(self.interval_s, (self.clock() - now) / self.budget)
         heat = maps.get(camera, next(iter(maps.values())))
         return overlay(obs.images[camera], heat)
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from app.choice import KNOB_LABELS, EpisodeChoice, SessionOptions
 from app.from_eval import RecordNote, ReplayCheck
+from app.recording_thread import RecorderThread
 from app.requests import Requests
 from app.saliency import SaliencyOverlay, unsupported
 from app.session_forks import SessionForks
@@ -56,6 +57,7 @@ class Session(SessionMemory, SessionForks):
         self.replay_of: tuple[Path, str, str, bool] | None = None
         self.speed = 20.0  # steps per second; 0 = as fast as possible
         self.steps_run = 0
+        self.warm_up_beside = False  # a task change's warm-up runs in the background (set at the app's start)
         self.saliency = SaliencyOverlay()
         self.worker = Worker(self.step, self._stepping, self._period, self._show_error)
         self.requests = Requests(self)  # what the page's widgets call (`app.panels.Controls`)
@@ -90,6 +92,7 @@ class Session(SessionMemory, SessionForks):
     def open(self) -> None:
         """Build the stack (env, policy, controller, recorder) and memory for `choice.suite`;
         start a paused episode."""
+        self.cancel_background_warm_up()
         self._close_stack()
         if self.view is not None:
             self.view.show_busy(f"loading {self.choice.suite}: building the env, policy and memory")
@@ -98,6 +101,8 @@ class Session(SessionMemory, SessionForks):
         spec = self.options.spec.replace(suite=self.choice.suite)
         try:
             self.stack = build_stack(spec, memory=self.memory)
+            if self.stack.recorder is not None:  # its per-step work beside the loop, not in it
+                self.stack.recorder = RecorderThread(self.stack.recorder)
         finally:
             if self.view is not None:
                 self.view.show_busy(None)
@@ -181,6 +186,8 @@ class Session(SessionMemory, SessionForks):
         self.choice = new
         was_replay, self.replay_of = self.replay_of is not None, None
         self._set_playing(False)
+        if task_changed:
+            self.cancel_background_warm_up()  # its memory is another task's
         if suite_changed:
             self.open()
         else:
@@ -188,7 +195,10 @@ class Session(SessionMemory, SessionForks):
                 self._show_memory("")
             self.start_episode()
         if task_changed and self.options.warmup_episodes > 0 and self.needs_warm_up():
-            self.warm_up()  # as on start: a task without success images gets them first
+            if self.warm_up_beside:  # as on start: a task without success images gets them first
+                self.warm_up_in_background()
+            else:
+                self.warm_up()
 
     @on_worker
     def open_evaluated(
@@ -319,6 +329,7 @@ class Session(SessionMemory, SessionForks):
     def close(self) -> None:
         def last() -> None:
             self._set_playing(False)
+            self.cancel_background_warm_up()
             self._close_stack()
 
         self.worker.close(last)

@@ -84,6 +84,7 @@ class AppView(KeptRuns):
         self.log: list[LogLine] = []
         self._knob_change: tuple | None = None  # the knob moving now (`add_knob_line`)
         self._busy: str | None = None  # what the session does instead of an episode (a warm-up)
+        self._beside: str | None = None  # what runs beside the episode (a background warm-up)
         self.rate = StepRate()  # the playing speed, measured from when records arrive
         self.new_kinds: frozenset[str] = frozenset()  # kinds of the lines the last step added
         self._seen: set[EventKind] = set()  # repeated events already logged (`record_lines`)
@@ -292,6 +293,8 @@ class AppView(KeptRuns):
             text += f": step {n} · {self.rate.text(self.clock())}" if self.playing else f" at step {n}"
         if self.cursor is not None:
             text += f" · viewing step {self.cursor} of {len(self.records)}"
+        if self._beside is not None and self._busy is None:
+            text += f" · {self._beside}"
         self.page.state.content = state_badge(text, colour)
         if self.kept:
             self.page.previous.content = runs_html(self.run_label, text, self.kept)
@@ -352,6 +355,26 @@ class AppView(KeptRuns):
 
     def show_warm_up_result(self, text: str) -> None:
         self.log.append(LogLine(0, text, "warm-up"))
+        self._show_log()
+
+    def show_background_warm_up(self, done: int, total: int, task_key: str) -> None:
+        """A warm-up running beside the episode (`app.warmup_background`): Play / Step stay on;
+        the badge and the Memory tab say how far it is and that steps meanwhile use the memory
+        without it."""
+        running = done < total
+        text = f"warming up {task_key} in the background: episode {done + 1}/{total}" if running else ""
+        self._beside = f"{text} (steps use the memory without it until it is ready)" if running else None
+        self._show_state()
+        self.page.memory.show_progress(done, total, text)
+        if running:
+            line = f"background warm-up of {task_key}: episode {done + 1}/{total}"
+            self.log.append(LogLine(0, line, "warm-up"))
+            self._show_log()
+
+    def show_memory_swap(self, text: str) -> None:
+        """The memory changed between two steps of this run: logged at the latest step, so the
+        log says from which step on the run used it."""
+        self.log.append(LogLine(len(self.records), text, "knob"))
         self._show_log()
 
     def show_note(self, text: str) -> None:

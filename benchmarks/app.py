@@ -7,9 +7,10 @@ several 3-D redraw rates (`--scene-hz`), side by side on the same page.
 
 With `--policy tinyvla` (issue 26 point 13, targets >= 20 steps/s at full speed, >= 10 with
 Saliency on, a usable page <= 20 s after start) it measures instead, with a headless Chromium
-attached: the time from start (the stack built, the page served) to a usable page (the warm-up the
-app starts done, the page's Step button shown), then steps/s at full speed with Saliency off and on,
-side by side in one run.
+attached: the time from start to a usable page (a Step pressed in Chromium has run) on a first
+start (empty memory: the app's warm-up runs beside the page) and a second (the memory the first
+saved), then steps/s at full speed with Saliency off and on and of the evaluation loop on the same
+stack and memory, side by side in one run.
 
 Targets (issue 6): >= 20 steps/s with a browser connected; slider-to-effect < 0.5 s. The latency
 is measured from the key press on the quality-threshold slider in Chromium to (a) the new value in
@@ -144,14 +145,84 @@ def slider_latency(session: Session, page, repeats: int, scene_hz: float) -> dic
     return out
 
 
-def learned_policy(policy: str, seconds: float, warmup: int) -> None:
-    """Time to a usable page, then steps/s with Saliency off / on, Chromium attached (point 13)."""
+def eval_loop(session: Session, seconds: float) -> tuple[int, float]:
+    """The evaluation's loop on the page's own stack and memory, for comparison: the episode the
+    page plays, run by `Episode.run` with no observer (no page, no recording), again and again
+    until `seconds` have passed; (steps, time). On the session's worker (the env's EGL thread)."""
+
+    def run() -> tuple[int, float]:
+        c, stack = session.choice, session.stack
+        steps, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            episode = stack.episode(c.task_id, c.init_state, c.seed, protocol=c.protocol)
+            episode.run()
+            steps += len(episode.records)
+        return steps, time.perf_counter() - t0
+
+    return session.worker.call(run)
+
+
+def commit() -> str:
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(here), *args], capture_output=True, text=True).stdout.strip()
+
+    dirty = git("status", "--porcelain", "--untracked-files=no")
+    return git("rev-parse", "--short", "HEAD") + (" (working tree with uncommitted changes)" if dirty else "")
+
+
+def start_to_usable(cfg, prog: str, seconds: float | None) -> tuple[dict[str, float], list[tuple]]:
+    """Start the app as `vla-sct app` does (`serve`, then `started`: the warm-up beside the page
+    when the memory is empty), attach Chromium, press Step; seconds from the start to each
+    milestone. With `seconds`, then play at full speed (Saliency off, on) and run the evaluation
+    loop on the same stack, side by side: rows (name, steps, seconds, load)."""
     from headless import open_page
 
-    from app.main import AppConfig, serve
+    from app.main import serve, started
+
+    times, rows = {}, []
+    t0 = time.perf_counter()
+    with serve(cfg) as (session, url):
+        times["stack built, page served"] = time.perf_counter() - t0
+        if not started(cfg, session, None, prog):
+            raise SystemExit("the memory file does not fit")
+        warming = session.background is not None
+        with open_page(url, ready="Step") as page:
+            times["Step shown in Chromium"] = time.perf_counter() - t0
+            before = len(session.episode.records)
+            page.get_by_role("button", name="Step", exact=True).click()
+            while len(session.episode.records) == before:
+                time.sleep(0.01)
+            times["usable: a Step pressed in Chromium has run"] = time.perf_counter() - t0
+            times["(the warm-up still running then)"] = float(session.background is not None)
+            while session.worker.call(lambda: session.background is not None):
+                time.sleep(0.1)
+            if warming:
+                times["memory ready (background warm-up swapped in)"] = time.perf_counter() - t0
+            if seconds:
+                for saliency in (False, True):
+                    session.set_saliency(saliency, 0)
+                    steps, secs = play_for(session, seconds)
+                    name = f"app, Saliency {'on' if saliency else 'off'}"
+                    rows.append((name, steps, secs, os.getloadavg()[0]))
+                session.set_saliency(False, 0)
+                steps, secs = eval_loop(session, seconds)
+                rows.append(("evaluation loop (Episode.run, no observers)", steps, secs, os.getloadavg()[0]))
+    return times, rows
+
+
+def learned_policy(policy: str, seconds: float, warmup: int) -> None:
+    """Point 13: a first start (empty memory: the warm-up runs beside the page) and a second start
+    (the memory cached by the first), each to a usable page with Chromium attached; steps/s at
+    full speed with Saliency off / on against the evaluation loop on the same stack."""
+    from app.main import AppConfig
     from sct_core.policies.spec import PolicySpec
     from sct_core.stack import RunSpec
 
+    load_start = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         run = RunSpec(
             memory=Path(tmp) / "memory.npz",
@@ -159,34 +230,28 @@ def learned_policy(policy: str, seconds: float, warmup: int) -> None:
             warmup_episodes=warmup,
             policy=PolicySpec(name=policy),
         )
-        t0 = time.perf_counter()
-        with serve(AppConfig(run=run, port=0)) as (session, url):
-            built = time.perf_counter() - t0
-            session.requests.request_warm_up()  # as `vla-sct app` does on a memory without this task
-            with open_page(url, ready=None) as page:  # Play / Step are hidden during the warm-up
-                page_shown = time.perf_counter() - t0
-                session.wait_idle(timeout=3600)
-                page.get_by_role("button", name="Step", exact=True).wait_for(timeout=600_000)
-                usable = time.perf_counter() - t0
-                rows = []
-                for saliency in (False, True):
-                    session.set_saliency(saliency, 0)
-                    steps, secs = play_for(session, seconds)
-                    rows.append((f"Saliency {'on' if saliency else 'off'}", steps, secs, os.getloadavg()[0]))
-                session.set_saliency(False, 0)
+        cfg = AppConfig(run=run, port=0)
+        first, rows = start_to_usable(cfg, "vla-sct app", seconds)
+        second, _ = start_to_usable(cfg, "vla-sct app", None)
     print(
-        f"\n{policy} policy, embedded spatial task 0, all SCT modules, recording on, {os.cpu_count()} CPUs, "
-        f"headless Chromium attached, warm-up of {warmup} episodes\n"
+        f"\n{policy} policy, embedded spatial task 0, all SCT modules, recording on (av1), "
+        f"{os.cpu_count()} CPUs, headless Chromium attached, warm-up of {warmup} episodes, "
+        f"commit {commit()}\n"
+        f"load average at the start: {', '.join(f'{x:.1f}' for x in load_start)}\n"
     )
-    print("| from start to | seconds |")
-    print("|---|---:|")
-    print(f"| stack built, page served | {built:.1f} |")
-    print(f"| page's canvas shown in Chromium (warm-up running) | {page_shown:.1f} |")
-    print(f"| usable: warm-up done, Step shown | {usable:.1f} |")
+    print("| from start to | first start (empty memory) | second start (memory cached) |")
+    print("|---|---:|---:|")
+    for name in first:
+        cells = [times.get(name) for times in (first, second)]
+        text = ["-" if t is None else ("yes" if t else "no") if name[0] == "(" else f"{t:.1f}" for t in cells]
+        print(f"| {name} | {text[0]} | {text[1]} |")
     print("\n| playing at full speed | steps | seconds | steps/s | load (1 min) |")
     print("|---|---:|---:|---:|---:|")
     for name, steps, secs, load in rows:
         print(f"| {name} | {steps} | {secs:.1f} | {steps / secs:.1f} | {load:.1f} |")
+    base = rows[-1][1] / rows[-1][2]
+    for name, steps, secs, _ in rows[:-1]:
+        print(f"| ratio {name} / evaluation loop | | | {steps / secs / base:.2f} | |")
     print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 

@@ -189,16 +189,19 @@ def start_to_usable(cfg, prog: str, seconds: float | None) -> tuple[dict[str, fl
         times["stack built, page served"] = time.perf_counter() - t0
         if not started(cfg, session, None, prog):
             raise SystemExit("the memory file does not fit")
-        warming = session.background is not None
-        with open_page(url, ready="Step") as page:
+        warming = getattr(session, "background", None) is not None  # None: before the background warm-up
+        with open_page(url, ready=None) as page:  # Step waits for a foreground warm-up (before)
+            page.get_by_role("button", name="Step", exact=True).wait_for(timeout=900_000)
             times["Step shown in Chromium"] = time.perf_counter() - t0
             before = len(session.episode.records)
             page.get_by_role("button", name="Step", exact=True).click()
             while len(session.episode.records) == before:
                 time.sleep(0.01)
             times["usable: a Step pressed in Chromium has run"] = time.perf_counter() - t0
-            times["(the warm-up still running then)"] = float(session.background is not None)
-            while session.worker.call(lambda: session.background is not None):
+            times["(the warm-up still running then)"] = float(
+                getattr(session, "background", None) is not None
+            )
+            while session.worker.call(lambda: getattr(session, "background", None) is not None):
                 time.sleep(0.1)
             if warming:
                 times["memory ready (background warm-up swapped in)"] = time.perf_counter() - t0

@@ -144,7 +144,7 @@ def test_replay_the_recorded_episode_in_rerun_web(app):
         with open_page(found.group(1), width=1400, height=900, ready=None, extra_args=RERUN_ARGS) as page:
             # software WebGL on a loaded 2-core machine: minutes until the series are drawn
             wait_for(lambda: red_in_the_plots(page) > 200, timeout=600, what="the recording's plots")
-            page.wait_for_timeout(20_000)  # the camera video decodes after the plots
+            page.wait_for_timeout(20_000)  # more of it (the AV1 camera video can take longer still)
             shot(page, "app-rerun.png")
     finally:
         os.killpg(proc.pid, signal.SIGTERM)

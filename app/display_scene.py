@@ -74,11 +74,12 @@ def cluster_decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
     """Simplify a triangle mesh to at most `max_faces` faces by vertex clustering: vertices in one
     cell of a regular grid become one (their mean), faces that collapse are dropped; the grid is
     coarsened until the mesh fits. Returns (vertices (V', 3), faces (F', 3) into them, the indices
-    of the faces kept in `faces`); a mesh that fits already comes back as it was."""
+    of the faces kept in `faces`, and for each input vertex the new vertex it became (-1: none));
+    a mesh that fits already comes back as it was."""
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) <= max_faces:
-        return vertices, faces, np.arange(len(faces))
+        return vertices, faces, np.arange(len(faces)), np.arange(len(vertices))
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     span = float(np.max(hi - lo)) or 1.0
     cells = max(2, int(np.sqrt(max_faces)))  # a sphere of n² cells keeps about n² faces
@@ -97,7 +98,9 @@ def cluster_decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
     counts = np.bincount(cluster)
     centres = np.stack([np.bincount(cluster, vertices[:, k])[used] for k in range(3)], axis=1)
     centres /= counts[used, None]
-    return centres, local.reshape(-1, 3), kept
+    new_index = np.full(len(counts), -1)
+    new_index[used] = np.arange(len(used))
+    return centres, local.reshape(-1, 3), kept, new_index[cluster]
 
 
 @dataclass(frozen=True)
@@ -151,13 +154,23 @@ def _decimate_mesh(m: mujoco.MjModel, mesh_id: int, max_faces: int) -> None:
         return
     vadr, nvert = int(m.mesh_vertadr[mesh_id]), int(m.mesh_vertnum[mesh_id])
     fadr = int(m.mesh_faceadr[mesh_id])
-    verts, faces, kept = cluster_decimate(
-        m.mesh_vert[vadr : vadr + nvert], m.mesh_face[fadr : fadr + nface], max_faces
-    )
+    old_faces = m.mesh_face[fadr : fadr + nface].astype(np.int64)
+    verts, faces, kept, new_index = cluster_decimate(m.mesh_vert[vadr : vadr + nvert], old_faces, max_faces)
     m.mesh_vert[vadr : vadr + len(verts)] = verts
     m.mesh_face[fadr : fadr + len(faces)] = faces
-    if int(m.mesh_texcoordnum[mesh_id]) > 0:  # each face keeps its corners' texture coordinates
-        m.mesh_facetexcoord[fadr : fadr + len(faces)] = m.mesh_facetexcoord[fadr + kept]
+    if int(m.mesh_texcoordnum[mesh_id]) > 0:
+        # A kept face keeping its own corners' texture coordinates would stretch a tiny patch of
+        # the texture over a face many times its size (a blotchy look): each new vertex gets the
+        # mean texture coordinate of the corners merged into it instead.
+        tadr = int(m.mesh_texcoordadr[mesh_id])
+        uv = m.mesh_texcoord[tadr + m.mesh_facetexcoord[fadr : fadr + nface].reshape(-1)]
+        target = new_index[old_faces.reshape(-1)]
+        ok = target >= 0
+        counts = np.maximum(np.bincount(target[ok], minlength=len(verts)), 1)
+        mean = np.stack([np.bincount(target[ok], uv[ok, k], minlength=len(verts)) for k in range(2)], axis=1)
+        m.mesh_texcoord[tadr : tadr + len(verts)] = mean / counts[:, None]
+        m.mesh_facetexcoord[fadr : fadr + len(faces)] = faces
+        m.mesh_texcoordnum[mesh_id] = len(verts)
     m.mesh_vertnum[mesh_id] = len(verts)
     m.mesh_facenum[mesh_id] = len(faces)
 

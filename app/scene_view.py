@@ -36,7 +36,7 @@ GATE_LABEL_OFFSET = (0.0, 0.0, 0.06)
 # of its colour (linear; mid grey on screen for a white wall).
 AMBIENT_INTENSITY = 1.0
 # The note saying what the 3-D view simplified sits this far (m) under the first view's target.
-DISPLAY_NOTE_BELOW = 0.12
+DISPLAY_NOTE_BELOW = 0.25
 
 
 def camera_pose(

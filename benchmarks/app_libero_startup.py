@@ -10,8 +10,9 @@ an older commit; its imports come first on the path), this file's measuring stay
 
 For each start, from the interpreter's start: `page served` (what `serve` yields: env, scene,
 policy, view built, the first episode open), then with a headless Chromium attached: the GUI panel
-shown (its Step button), the 3-D scene drawn (the first canvas screenshot with more than 20 % of
-its pixels off the page's plain background), and `usable` (a Step pressed in Chromium has run).
+shown (its Step button), the 3-D scene drawn (a canvas screenshot with more than 20 % of its
+pixels off the page's plain background, the same as the one taken a second before: every mesh has
+arrived), and `usable` (a Step pressed in Chromium has run).
 Phases are timed by wrapping the functions that do them, each with its wall seconds and the app
 process's CPU seconds (all its threads; Chromium's own processes are reported apart), because on a
 shared host the wall time grows with the load while the CPU time says what the work costs.
@@ -136,15 +137,16 @@ def child(out: str, suite: str, at_start: bool, browser: bool, shots: str | None
             with open_page(url, ready="Step") as page:
                 marks["GUI panel shown in Chromium"] = since()
                 dismiss_notifications(page)
-                polls = 0
-                while True:
+                polls, previous = 0, None
+                while True:  # drawn, and the same picture twice in a row: every mesh is in
                     drawn, png = scene_drawn(page)
                     polls += 1
                     if shots and polls == 1:
                         Path(shots, f"start{k}-first-poll.png").write_bytes(png)
-                    if drawn or time.perf_counter() - t0w > 900:
+                    if (drawn and png == previous) or time.perf_counter() - t0w > 900:
                         break
-                    time.sleep(0.5)
+                    previous = png
+                    time.sleep(1.0)
                 marks["3-D scene drawn in Chromium"] = since()
                 info["scene_polls"] = polls
                 if shots:

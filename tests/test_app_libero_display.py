@@ -61,7 +61,7 @@ SMALL = DisplaySettings(texture_side=64, mesh_faces=800)
 
 
 def test_clustering_keeps_the_surface_with_fewer_faces(sphere):
-    verts, faces, kept = cluster_decimate(sphere.vertices, sphere.faces, 800)
+    verts, faces, kept, _ = cluster_decimate(sphere.vertices, sphere.faces, 800)
     assert 100 < len(faces) <= 800 and len(kept) == len(faces)
     radius = np.linalg.norm(verts, axis=1)
     assert np.all(np.abs(radius - 0.1) < 0.02)  # every vertex still near the sphere (cells are 0.2/28)
@@ -70,7 +70,7 @@ def test_clustering_keeps_the_surface_with_fewer_faces(sphere):
 
 
 def test_a_mesh_that_fits_comes_back_unchanged(sphere):
-    verts, faces, kept = cluster_decimate(sphere.vertices, sphere.faces, len(sphere.faces))
+    verts, faces, kept, _ = cluster_decimate(sphere.vertices, sphere.faces, len(sphere.faces))
     np.testing.assert_array_equal(faces, sphere.faces)
     np.testing.assert_array_equal(verts, sphere.vertices)
     np.testing.assert_array_equal(kept, np.arange(len(sphere.faces)))
@@ -231,6 +231,9 @@ def test_libero_view_is_light_and_the_policy_sees_the_full_scene(libero_env, ser
     assert shown is not model
     tex2d = shown.tex_type == mujoco.mjtTexture.mjTEXTURE_2D
     assert shown.tex_width[tex2d].max() <= 512 and shown.tex_height[tex2d].max() <= 512
+    for mesh in np.flatnonzero(shown.mesh_texcoordnum > 0):  # every face's corners have texture coordinates
+        fadr, n = shown.mesh_faceadr[mesh], shown.mesh_facenum[mesh]
+        assert shown.mesh_facetexcoord[fadr : fadr + n].max() < shown.mesh_texcoordnum[mesh]
     # the env's model is the one it had (mjviser's own edits land on the copy too)
     assert model_key(model, info.hidden_geom_groups, DisplaySettings()) == key
     assert float(model.vis.scale.framewidth) == framewidth

@@ -246,17 +246,18 @@ class EvaluatedPanel:
         self.pair[side] = line
         self.pair_view.content = pair_text(self.pair["A"], self.pair["B"])
 
-    def open_compare(self) -> str:
-        """Open the marked pair in the compare view (on the loop thread); its page's URL."""
+    def open_compare(self) -> str | None:
+        """Open the marked pair in the compare view (on the loop thread); its page's URL, or None
+        (and one line on the tab) when the folder cannot be read any more."""
         a, b = self.pair["A"], self.pair["B"]
         self.compare_view.content = "<small>opening the compare view…</small>"
         try:
             url = self.link.open(a, b)
-        except (ValueError, OSError) as exc:  # a folder changed since the page opened: one line
+        except (ValueError, OSError) as exc:  # e.g. the folder was moved since the page opened
             self.compare_view.content = (
                 f"<small>cannot open the compare view: {html.escape(str(exc))}</small>"
             )
-            raise
+            return None
         self.compare_view.content = link_html(url, self.link.port)
         return url
 

@@ -190,6 +190,10 @@ def start_to_usable(cfg, prog: str, seconds: float | None) -> tuple[dict[str, fl
         if not started(cfg, session, None, prog):
             raise SystemExit("the memory file does not fit")
         warming = getattr(session, "background", None) is not None  # None: before the background warm-up
+        session.requests.request_step()  # what the page's Step does, without a browser
+        while not session.episode.records:
+            time.sleep(0.01)
+        times["a Step request has run (no browser)"] = time.perf_counter() - t0
         with open_page(url, ready=None) as page:  # Step waits for a foreground warm-up (before)
             page.get_by_role("button", name="Step", exact=True).wait_for(timeout=900_000)
             times["Step shown in Chromium"] = time.perf_counter() - t0

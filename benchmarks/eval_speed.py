@@ -200,10 +200,10 @@ def sct_cost(sizes: tuple[int, ...], steps: int) -> dict[int, float]:
     return out
 
 
-EVAL_ROWS = (  # (label, modules row, initial states of task 0, step cap)
-    ("none", "none", range(100), None),  # the tiny VLA succeeds on task 0's states 0-5 (48-58 steps)
-    ("all", "all", range(100), None),
-    ("none, a failed episode", "none", (7,), None),  # fails (220 steps) at its seed, 1 torch thread
+EVAL_ROWS = (  # (label, modules row, initial states of task 0)
+    ("none", "none", range(100)),  # the tiny VLA succeeds on task 0's states 0-5 (48-58 steps)
+    ("all", "all", range(100)),
+    ("none, a failed episode", "none", (7,)),  # fails (220 steps) at its seed, 1 torch thread
 )
 
 
@@ -228,16 +228,14 @@ def eval_steps(rows, steps: int, pairs: int) -> dict[str, dict[str, float]]:
         dim = np.asarray(stack.features(stack.env.reset(TASK, 0))).size
         memory = synthetic_memory(task.key, pairs, dim, frames)
         counter = getattr(stack.env, "_frames", None)  # the env's frame counter (`FrameCache.draws`)
-        for label, row, states, cap in rows:
+        for label, row, states in rows:
             controller = stack.new_controller(spec.replace(modules=row).controller_config(), memory)
             walls, parts, deltas, outcomes = [], {"policy": [], "sct": [], "env": []}, [], []
             clock, draws0 = PhysicsClock(stack.env), getattr(counter, "draws", 0)
             for k in states:
                 if len(walls) >= steps:
                     break
-                ep = stack.episode(
-                    TASK, k, episode_seed(SUITE, TASK, k, 0), controller=controller, max_steps=cap
-                )
+                ep = stack.episode(TASK, k, episode_seed(SUITE, TASK, k, 0), controller=controller)
                 ep.start()
                 while not ep.done:
                     t0 = time.perf_counter()

@@ -22,7 +22,9 @@ from PIL import Image
 _TEX_2D = int(mujoco.mjtTexture.mjTEXTURE_2D)
 _MESH = int(mujoco.mjtGeom.mjGEOM_MESH)
 # Raised when what `display_model` makes from a model changes, so older cached scenes are rebuilt.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# Texture space is cut into UV_BINS² squares; corners in different squares are never merged.
+UV_BINS = 8
 
 
 @dataclass(frozen=True)
@@ -70,12 +72,15 @@ def model_key(model: mujoco.MjModel, hidden_groups: tuple[int, ...], settings: D
     return h.hexdigest()
 
 
-def cluster_decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
+def cluster_decimate(
+    vertices: np.ndarray, faces: np.ndarray, max_faces: int, labels: np.ndarray | None = None
+):
     """Simplify a triangle mesh to at most `max_faces` faces by vertex clustering: vertices in one
-    cell of a regular grid become one (their mean), faces that collapse are dropped; the grid is
-    coarsened until the mesh fits. Returns (vertices (V', 3), faces (F', 3) into them, the indices
-    of the faces kept in `faces`, and for each input vertex the new vertex it became (-1: none));
-    a mesh that fits already comes back as it was."""
+    cell of a regular grid (and with one of the non-negative int `labels`, if given) become one
+    (their mean), faces that collapse are dropped; the grid is coarsened until the mesh fits.
+    Returns (vertices (V', 3), faces (F', 3) into them, the indices of the faces kept in `faces`,
+    and for each input vertex the new vertex it became (-1: none)); a mesh that fits already
+    comes back as it was."""
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) <= max_faces:
@@ -86,6 +91,8 @@ def cluster_decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
     while True:
         q = np.minimum(np.floor((vertices - lo) * (cells / span)).astype(np.int64), cells - 1)
         cell = (q[:, 0] * cells + q[:, 1]) * cells + q[:, 2]
+        if labels is not None:
+            cell = cell * (int(labels.max()) + 1) + labels
         _, cluster = np.unique(cell, return_inverse=True)
         f = cluster.reshape(-1)[faces]
         keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
@@ -128,8 +135,9 @@ def display_model(
     drawn = np.unique(m.geom_dataid[(m.geom_type == _MESH) & (m.geom_rgba[:, 3] > 0)])
     faces_before = int(m.mesh_facenum[drawn].sum())
     if settings.mesh_faces:
+        painted = _textured_meshes(m)
         for mesh_id in drawn:
-            _decimate_mesh(m, int(mesh_id), settings.mesh_faces)
+            _decimate_mesh(m, int(mesh_id), settings.mesh_faces, int(mesh_id) in painted)
     if m.nmeshpoly:
         m.mesh_polynum[:] = 0
     side_before = side_after = 0
@@ -146,24 +154,48 @@ def display_model(
     return m, stats
 
 
-def _decimate_mesh(m: mujoco.MjModel, mesh_id: int, max_faces: int) -> None:
+def _textured_meshes(m: mujoco.MjModel) -> set[int]:
+    """Meshes some visible geom draws with a 2-D texture (mjviser draws the others in one colour)."""
+    out = set()
+    for g in np.flatnonzero((m.geom_type == _MESH) & (m.geom_rgba[:, 3] > 0) & (m.geom_matid >= 0)):
+        tex = m.mat_texid[m.geom_matid[g]]
+        tex = tex[tex >= 0]
+        if len(tex) and np.any(m.tex_type[tex] == _TEX_2D):
+            out.add(int(m.geom_dataid[g]))
+    return out
+
+
+def _decimate_mesh(m: mujoco.MjModel, mesh_id: int, max_faces: int, painted: bool) -> None:
     """Simplify mesh `mesh_id` of `m` in place: its first vertices and faces are overwritten and
-    its counts lowered (the arrays' sizes cannot change; the rest of its slots go unused)."""
+    its counts lowered (the arrays' sizes cannot change; the rest of its slots go unused).
+    `painted`: a texture is drawn on it, so texture seams are kept."""
     nface = int(m.mesh_facenum[mesh_id])
     if nface <= max_faces:
         return
     vadr, nvert = int(m.mesh_vertadr[mesh_id]), int(m.mesh_vertnum[mesh_id])
     fadr = int(m.mesh_faceadr[mesh_id])
     old_faces = m.mesh_face[fadr : fadr + nface].astype(np.int64)
-    verts, faces, kept, new_index = cluster_decimate(m.mesh_vert[vadr : vadr + nvert], old_faces, max_faces)
+    textured = int(m.mesh_texcoordnum[mesh_id]) > 0
+    tadr = int(m.mesh_texcoordadr[mesh_id])
+    if textured:  # each face corner's texture coordinate, read before anything is overwritten
+        uv = m.mesh_texcoord[tadr + m.mesh_facetexcoord[fadr : fadr + nface].reshape(-1)]
+    labels = None
+    if textured and painted:
+        # corners far apart in the texture (the two sides of a seam) are not merged: their mean
+        # would sample the texture between them, a streak along the seam
+        vertex_uv = np.zeros((nvert, 2))
+        vertex_uv[old_faces.reshape(-1)] = uv
+        bins = np.clip(np.floor(vertex_uv * UV_BINS), 0, UV_BINS - 1).astype(np.int64)
+        labels = bins[:, 0] * UV_BINS + bins[:, 1]
+    verts, faces, kept, new_index = cluster_decimate(
+        m.mesh_vert[vadr : vadr + nvert], old_faces, max_faces, labels
+    )
     m.mesh_vert[vadr : vadr + len(verts)] = verts
     m.mesh_face[fadr : fadr + len(faces)] = faces
-    if int(m.mesh_texcoordnum[mesh_id]) > 0:
+    if textured:
         # A kept face keeping its own corners' texture coordinates would stretch a tiny patch of
         # the texture over a face many times its size (a blotchy look): each new vertex gets the
         # mean texture coordinate of the corners merged into it instead.
-        tadr = int(m.mesh_texcoordadr[mesh_id])
-        uv = m.mesh_texcoord[tadr + m.mesh_facetexcoord[fadr : fadr + nface].reshape(-1)]
         target = new_index[old_faces.reshape(-1)]
         ok = target >= 0
         counts = np.maximum(np.bincount(target[ok], minlength=len(verts)), 1)

@@ -75,3 +75,19 @@ def test_a_run_not_stepped_yet_starts_again_with_the_memory(tmp_path):
         assert any(line.text.startswith("memory ready: ") and line.step == 0 for line in app.view.log)
         record = app.step()
         assert app.memory.num_images(key) == 1 and record.termination.best_index >= 0
+
+
+def test_another_task_chosen_during_the_warm_up_gets_its_own_and_the_first_never_arrives(tmp_path):
+    run = RunSpec(memory=tmp_path / "memory.npz", record="none", warmup_episodes=1)
+    cfg = AppConfig(run=run, port=0)
+    with serve(cfg) as (app, _):
+        first, second = app.stack.task(0).key, app.stack.task(1).key
+        assert started(cfg, app, None, "vla-sct app")
+        app.choose(task_id=1)  # while task 0's warm-up runs: it is cancelled, task 1's starts
+        assert f"warming up {second} in the background" in app.view.page.state.content
+        wait_for(lambda: app.worker.call(lambda: app.background is None))
+        time.sleep(1.0)  # a late message of the cancelled child would be handed over by now
+        app.wait_idle()
+        ready = [line.text for line in app.view.log if line.text.startswith("memory ready")]
+        assert len(ready) == 1 and ready[0].endswith(f"({second})")
+        assert app.memory.num_steps(first) == 0 and app.memory.num_images(first) == 0

@@ -45,14 +45,7 @@ class SessionMemory:
         finally:
             self.view.show_warm_up(n, n, task.key)  # Play / Step back on, even after an error
         bar.close()
-        self.memory.merge(added)
-        note = f"warm-up: {successes}/{total} bare episodes succeeded"
-        if successes:
-            self.memory.save(self.memory_path)
-            note += "; saved"
-        self.view.show_warm_up_result(f"{note} ({task.key})")
-        self.stack.controller.set_memory(self.memory)
-        self._show_memory(note)
+        self._take_warm_up(added, successes, total, task.key)
         self.start_episode()  # the env was used by the warm-up: begin the chosen episode again
         return successes
 
@@ -102,14 +95,7 @@ class SessionMemory:
             self.view.show_error(f"background warm-up: {values[0]}")
             return
         added, successes, total = values
-        self.memory.merge(added)
-        note = f"warm-up: {successes}/{total} bare episodes succeeded"
-        if successes:
-            self.memory.save(self.memory_path)
-            note += "; saved"
-        self.view.show_warm_up_result(f"{note} ({key})")
-        self.stack.controller.set_memory(self.memory)
-        self._show_memory(note)
+        self._take_warm_up(added, successes, total, key)
         episode = self.episode
         own = getattr(episode, "controller", None)
         if own is not None and own is not self.stack.controller:
@@ -123,6 +109,18 @@ class SessionMemory:
         if episode is not None and not episode.done and self.replay_of is None:
             self.start_episode()  # not stepped yet: all of the run uses the memory
         self.view.show_warm_up_result(ready)
+
+    def _take_warm_up(self, added, successes: int, total: int, key: str) -> None:
+        """Merge a warm-up's memory in, save it when an episode succeeded, hand it to the
+        controller and say so (log, Memory tab)."""
+        self.memory.merge(added)
+        note = f"warm-up: {successes}/{total} bare episodes succeeded"
+        if successes:
+            self.memory.save(self.memory_path)
+            note += "; saved"
+        self.view.show_warm_up_result(f"{note} ({key})")
+        self.stack.controller.set_memory(self.memory)
+        self._show_memory(note)
 
     @on_worker
     def clear_memory(self) -> None:

@@ -358,9 +358,7 @@ class AppView(KeptRuns):
         self._show_log()
 
     def show_background_warm_up(self, done: int, total: int, task_key: str) -> None:
-        """A warm-up running beside the episode (`app.warmup_background`): Play / Step stay on;
-        the badge and the Memory tab say how far it is and that steps meanwhile use the memory
-        without it."""
+        """A warm-up beside the episode (`app.warmup_background`): Play / Step stay on."""
         running = done < total
         text = f"warming up {task_key} in the background: episode {done + 1}/{total}" if running else ""
         self._beside = f"{text} (steps use the memory without it until it is ready)" if running else None
@@ -372,8 +370,7 @@ class AppView(KeptRuns):
             self._show_log()
 
     def show_memory_swap(self, text: str) -> None:
-        """The memory changed between two steps of this run: logged at the latest step, so the
-        log says from which step on the run used it."""
+        """The memory changed between two steps of this run: logged at its latest step."""
         self.log.append(LogLine(len(self.records), text, "knob"))
         self._show_log()
 

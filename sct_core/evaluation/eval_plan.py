@@ -81,6 +81,7 @@ def jobs_of(
             trace_dir=None if trace_dir is None else str(trace_dir),
             states_dir=None if trace_dir is None else str(cfg.out / STATES_DIR),
             counterfactual=cfg.counterfactual and modules != "none",
+            keep_memory=row == "warmup" or not cfg.frozen_memory,  # the warm-up fills even a frozen memory
         )
         for i, (s, t, n) in enumerate(specs)
     ]

@@ -108,6 +108,15 @@ def _build(server, model, cache, settings=SMALL) -> SceneView:
     return view
 
 
+def _build_elsewhere(model, cache) -> SceneView:
+    """`_build` on a server of its own, stopped again (the view's counters stay readable)."""
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        return _build(s, model, cache)
+    finally:
+        s.stop()
+
+
 def _glbs(server) -> dict[str, bytes]:
     return {
         h.name: h.glb_data
@@ -151,19 +160,11 @@ def test_a_corrupt_or_stale_cache_file_is_rebuilt_not_trusted(model, tmp_path, s
         "<mujoco><worldbody><geom type='box' size='.1 .1 .1' group='1'/></worldbody></mujoco>"
     )
     other_key = model_key(other, (0,), SMALL)
-    s2 = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        _build(s2, other, cache)
-    finally:
-        s2.stop()
+    _build_elsewhere(other, cache)
     cache.path(key).write_bytes(cache.path(other_key).read_bytes())
     assert cache.load(key) is None
-    s3 = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        again = _build(s3, model, cache)
-        assert again.conversions > 0 and not again.cache_hit
-    finally:
-        s3.stop()
+    again = _build_elsewhere(model, cache)
+    assert again.conversions > 0 and not again.cache_hit
 
 
 def test_a_cached_payload_for_other_geometry_is_not_sent(model, tmp_path, server):
@@ -171,11 +172,7 @@ def test_a_cached_payload_for_other_geometry_is_not_sent(model, tmp_path, server
     whose vertex count does not match) is converted again."""
     cache = DisplaySceneCache(tmp_path)
     key = model_key(model, (0,), SMALL)
-    s1 = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        _build(s1, model, cache)
-    finally:
-        s1.stop()
+    _build_elsewhere(model, cache)
     stored = cache.load(key)
     name = next(iter(stored))
     stored[name] = (b"not a glb", stored[name][1] + 1)

@@ -1,7 +1,10 @@
 """Test-wide settings: the entry points' process settings (headless EGL rendering, one BLAS
-thread, rerun's log filter), no hub downloads, deterministic hypothesis."""
+thread, rerun's log filter), no hub downloads, caches of this run only, deterministic hypothesis."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
 from hypothesis import settings
 
@@ -12,6 +15,10 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+# Caches the code writes (the app's converted 3-D scenes, ~/.cache/vla-sct) go to a folder of this
+# run, not the user's: a test must neither read a cache an earlier run left nor leave one behind.
+os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="vla-sct-test-cache-")
+atexit.register(shutil.rmtree, os.environ["XDG_CACHE_HOME"], ignore_errors=True)
 
 settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True)
 settings.load_profile("ci")

@@ -103,11 +103,13 @@ class Session(SessionMemory, SessionForks):
             self.stack = build_stack(spec, memory=self.memory)
             if self.stack.recorder is not None:  # its per-step work beside the loop, not in it
                 self.stack.recorder = RecorderThread(self.stack.recorder)
+            self._show_memory(note)
+            if self.view is not None:  # LIBERO builds its scene at the first reset: seconds
+                self.view.show_busy(f"loading {self.choice.suite}: the first reset and the 3-D view")
+            self.start_episode()
         finally:
             if self.view is not None:
                 self.view.show_busy(None)
-        self._show_memory(note)
-        self.start_episode()
 
     @on_worker
     def start_episode(self) -> None:

@@ -135,8 +135,15 @@ def test_prefetch_steps_asks_ahead_on_the_same_connection(fake, tmp_path):
     assert _eval(fake.url, tmp_path / "out", "--prefetch-steps", "2") == 0
     (episode,) = _episodes(tmp_path / "out")
     assert episode["outcome"] != "error", episode
-    assert len(fake.requests) == 1 + (episode["steps"] - 1) // (K - 3)
+    # the set-up check's one request (the chunk's length, to check the prefetch against), then the episode's
+    assert len(fake.requests) == 1 + 1 + (episode["steps"] - 1) // (K - 3)
     assert len(set(fake.ports)) == 1  # the background request reuses the keep-alive connection
+
+
+def test_a_prefetch_the_served_chunk_cannot_hold_is_refused_before_any_episode(fake, tmp_path, capsys):
+    assert _eval(fake.url, tmp_path / "out", "--prefetch-steps", str(K - 1)) == 2
+    assert f"--prefetch-steps <= {K - 2}" in capsys.readouterr().err
+    assert not (tmp_path / "out" / "episodes.jsonl").exists() or not _episodes(tmp_path / "out")
 
 
 def test_chunk_actions_are_executed_in_order_with_the_gripper_mapped():

@@ -150,12 +150,12 @@ def test_clear_waits_for_the_request_in_flight_before_the_next_episode_asks():
 def test_prefetch_that_leaves_nothing_to_execute_is_refused():
     check_prefetch(3, 5)
     check_prefetch(4, None)  # the chunk's length is known at its first answer
-    with pytest.raises(ValueError, match="prefetch_steps <= 3"):
+    with pytest.raises(ValueError, match="--prefetch-steps <= 3"):
         check_prefetch(4, 5)
-    with pytest.raises(ValueError, match="integer >= 0"):
+    with pytest.raises(ValueError, match="--prefetch-steps must be an integer >= 0"):
         check_prefetch(-1, 5)
     queue = ActionQueue(horizon=None, prefetch=4)
-    with pytest.raises(ValueError, match="no action left"):
+    with pytest.raises(ValueError, match="--prefetch-steps <= 2"):
         run(queue, Server(4), 6)  # a 4-action chunk asked 4 steps ahead has nothing left
     queue.close()
 
@@ -163,8 +163,8 @@ def test_prefetch_that_leaves_nothing_to_execute_is_refused():
 def test_the_flag_is_checked_before_any_episode():
     with pytest.raises(ValueError, match="--prefetch-steps is for --policy"):
         PolicySpec(name="tinyvla", prefetch_steps=2)
-    with pytest.raises(ValueError, match="prefetch_steps <= 3"):
+    with pytest.raises(ValueError, match="--prefetch-steps <= 3"):
         PolicySpec(name="openpi", url="ws://127.0.0.1:1", replan_steps=5, prefetch_steps=4)
-    with pytest.raises(ValueError, match="prefetch_steps <= 2"):
+    with pytest.raises(ValueError, match="--prefetch-steps <= 2"):
         OftPolicyConfig(url="http://127.0.0.1:1", replan_steps=4, prefetch_steps=3)
     assert PolicySpec(name="remote-oft", url="http://127.0.0.1:1", prefetch_steps=2).kwargs("spatial")["prefetch_steps"] == 2

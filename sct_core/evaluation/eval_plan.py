@@ -17,6 +17,7 @@ from sct_core.evaluation.eval_config import EvalConfig
 from sct_core.evaluation.jobs import STATES_DIR, EpisodeJob, close_stacks, stack_for
 from sct_core.features import features_for
 from sct_core.memory import ExperienceMemory
+from sct_core.policies.http_transport import RemotePolicyError
 from sct_core.preflight import (
     SetupError,
     check_cameras,
@@ -162,12 +163,25 @@ def check_setup(cfg: EvalConfig, rows, per_suite, memory: ExperienceMemory) -> N
     image_shape = (run.image_size, run.image_size, 3)
     for suite, tasks in per_suite:
         stack = _setup_stack(run, suite)
+        check_prefetch_with_server(stack, tasks[0])
         for _, _, sct, _ in rows:
             check_cameras(stack.env.camera_names, sct)
             check_window(sct, tasks, run.max_steps)
             check_memory(memory, run.memory, features_for(stack.policy, sct).dim, image_shape)
     if cfg.workers > 1 or cfg.backend == "ray":
         close_stacks()  # the workers build their own
+
+
+def check_prefetch_with_server(stack, task) -> None:
+    """A policy whose prefetch only its server's answer can check (`OftPolicy.check_prefetch_with`)
+    is asked once, from the first observation of `task`, or `SetupError` in one line."""
+    probe = getattr(stack.policy, "check_prefetch_with", None)
+    if not callable(probe):
+        return
+    try:
+        probe(stack.env.reset(task.task_id, 0))
+    except (ValueError, RemotePolicyError) as exc:  # the queue's rule, or the server's answer
+        raise SetupError(str(exc)) from None
 
 
 def _setup_stack(run, suite: str):

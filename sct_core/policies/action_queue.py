@@ -38,11 +38,12 @@ Send = Callable[[Any], Sequence[np.ndarray]]  # the server's whole chunk for a b
 def check_prefetch(prefetch: int, horizon: int | None) -> None:
     """`prefetch` must leave at least one action of every chunk to execute: P + 1 < horizon."""
     if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0:
-        raise ValueError(f"prefetch_steps must be an integer >= 0, got {prefetch!r}")
+        raise ValueError(f"--prefetch-steps must be an integer >= 0, got {prefetch!r}")
     if prefetch and horizon is not None and prefetch + 1 >= horizon:
         raise ValueError(
-            f"prefetch_steps={prefetch} leaves no action of a {horizon}-step chunk to execute "
-            f"(the first {prefetch + 1} are for steps already run): use prefetch_steps <= {horizon - 2}"
+            f"--prefetch-steps {prefetch} needs chunks of more than {prefetch + 1} executed actions (the "
+            f"first {prefetch + 1} of a prefetched chunk are for steps already run), and {horizon} are "
+            f"executed here: use --prefetch-steps <= {horizon - 2}"
         )
 
 
@@ -113,10 +114,8 @@ class ActionQueue:
             raise ValueError("the policy server answered an empty action chunk")
         end = len(actions) if self.horizon is None else min(self.horizon, len(actions))
         if drop >= end:
-            raise ValueError(
-                f"a {len(actions)}-action chunk asked {drop} steps ahead has no action left to execute "
-                f"(use fewer --prefetch-steps than {end - 1})"
-            )
+            check_prefetch(self.prefetch, end)  # says what to use instead
+            raise ValueError(f"a {end}-action chunk asked {drop} steps ahead has no action left to execute")
         return actions[drop:end]
 
     def _settle(self) -> None:

@@ -96,6 +96,13 @@ class OftPolicy:
         self._queue.close()
         self._http.close()
 
+    def check_prefetch_with(self, obs: Observation) -> None:
+        """With --prefetch-steps and no --replan-steps the executed part is the whole answer, whose
+        length only the server knows: ask it once for `obs` (a run's set-up check, before the
+        first episode) and check the prefetch against it."""
+        if self.config.prefetch_steps and self.config.replan_steps is None:
+            check_prefetch(self.config.prefetch_steps, len(self.chunk(obs)))
+
     # --- the wire -------------------------------------------------------------------------------
     def request(self, obs: Observation) -> bytes:
         """The body OFT's LIBERO eval posts for `obs`."""

@@ -57,7 +57,10 @@ def observation_from_openpi(request, camera: str = "agentview", wrist_camera: st
 
 class ServedChunks:
     """A model policy (`OpenVLAPolicy`: tinyvla, openvla) answering with its action chunk: openpi
-    requests here, OFT's `/act` in `oft_server`."""
+    requests here, OFT's `/act` in `oft_server`. The answer is the part of the predicted chunk the
+    checkpoint itself executes open-loop (its `num_open_loop_steps`: 4 of the tiny VLA's 8, all 8
+    of an OFT LIBERO checkpoint's), so a client that runs the whole answer (OFT's eval, remote-oft
+    by default) acts as the local policy does."""
 
     def __init__(self, policy):
         self.policy, self.name = policy, policy.name
@@ -71,10 +74,12 @@ class ServedChunks:
         }
 
     def raw_chunk(self, obs: Observation) -> np.ndarray:
-        """(K, 7) in OpenVLA's raw convention (gripper 0 close, 1 open), as the model predicts it."""
+        """(K, 7) in OpenVLA's raw convention (gripper 0 close, 1 open), as the model predicts it,
+        K its open-loop steps."""
         with self._lock:
             image, wrist, proprio = self.policy.observation_inputs(obs)
-            return self.policy.predict_chunk(image, obs.instruction, None, wrist, proprio)
+            chunk = self.policy.predict_chunk(image, obs.instruction, None, wrist, proprio)
+        return chunk[: max(1, int(getattr(self.policy, "open_loop_steps", len(chunk))))]
 
     def answer(self, request) -> dict:
         cfg = self.policy.config

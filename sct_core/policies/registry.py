@@ -23,6 +23,7 @@ class PolicyEntry:
     serves: Literal["stateful", "model", None] = None  # how serve-policy serves it (None: cannot)
     wrist_camera: bool = False  # reads the wrist camera too
     chunked: bool = False  # predicts action chunks, executed open-loop between queries
+    replan_steps: int | None = None  # a chunked client's default --replan-steps (None: whole chunk)
     per_suite: bool = False  # without --checkpoint it builds the suite's shipped one (gets suite=)
     # on LIBERO, the default --image-size: the render this policy's client resizes itself (openpi's
     # LIBERO example renders at 256 and pads to 224; None: 224, after OpenVLA's JPEG + lanczos step)
@@ -62,6 +63,7 @@ POLICIES: dict[str, PolicyEntry] = {
         needs_url=True,
         wrist_camera=True,
         chunked=True,
+        replan_steps=5,  # openpi's LIBERO example
         libero_image_size=256,
     ),
     "remote-oft": PolicyEntry(

@@ -75,7 +75,7 @@ class PolicySpec:
             if not (entry.needs_url and entry.chunked):
                 chunked = " or ".join(n for n, e in POLICIES.items() if e.needs_url and e.chunked)
                 raise ValueError(f"--prefetch-steps is for --policy {chunked}, not {self.name}")
-            check_prefetch(self.prefetch_steps, self.replan_steps)
+            check_prefetch(self.prefetch_steps, self.replan_steps or entry.replan_steps)
         for arg in self.policy_args:
             if "=" not in arg:
                 raise ValueError(f"--policy-args entries must be name=value, got {arg!r}")

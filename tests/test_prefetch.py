@@ -1,7 +1,8 @@
 """`--prefetch-steps` (issue 22 item 4): the next request goes out before a chunk's executed part
 ends and is answered while the physics runs the rest. What must hold: every executed action is the
 one its chunk meant for that very step (chunks are aligned to the step of their observation), none
-is older than the horizon, the result does not depend on how fast the server answers, the request
+is more than P + 1 steps older than without prefetching, requests go out as often as without where
+the chunks are long enough, the result does not depend on how fast the server answers, the request
 is encoded on the episode's thread and sent from another, snapshots and resets wait for a request
 in flight, and an error in the background ends the step that needed the chunk."""
 
@@ -61,8 +62,8 @@ def run(queue: ActionQueue, server: Server, steps: int, start: int = 0) -> list[
 @settings(max_examples=40, deadline=None)
 @given(k=st.integers(2, 12), horizon=st.integers(2, 12), prefetch=st.integers(0, 10), steps=st.integers(1, 40))
 def test_every_action_is_the_one_its_chunk_meant_for_that_step(k, horizon, prefetch, steps):
-    if prefetch + 1 >= min(horizon, k):
-        prefetch = 0  # no action of a chunk would be left (validated: see below)
+    if prefetch >= horizon or prefetch + 1 >= k:
+        prefetch = 0  # asked before its chunk began, or nothing of a chunk left (validated: below)
     server = Server(k)
     queue = ActionQueue(horizon=horizon, prefetch=prefetch)
     actions = run(queue, server, steps)
@@ -70,14 +71,19 @@ def test_every_action_is_the_one_its_chunk_meant_for_that_step(k, horizon, prefe
     for t, a in enumerate(actions):
         assert a[0] == t  # the step its chunk meant it for is the step it ran at
         age = t - a[1]
-        assert 0 <= age < min(horizon, k)
-        if a[2] > 0 and prefetch:
-            assert age >= 1  # a prefetched chunk's first executed action is at least a step old
+        assert 0 <= age < k
+        if a[2] == 0 or not prefetch:
+            assert age < horizon  # a chunk asked when it was needed: its first `horizon` actions
+        else:
+            assert 1 <= age < prefetch + 1 + horizon  # at most P + 1 steps older than that
     if prefetch == 0:  # the evals' protocol: ask when empty, from this step, and wait
         assert server.bodies == list(range(0, steps, min(horizon, k)))
         assert set(server.threads) == {threading.current_thread().name}
-    elif len(server.bodies) > 1:
-        assert threading.current_thread().name not in server.threads[1:]  # sent in the background
+    else:
+        if len(server.bodies) > 1:
+            assert threading.current_thread().name not in server.threads[1:]  # sent in the background
+        if prefetch + 1 + horizon <= k:  # the chunks are long enough: asked as often as without
+            assert set(np.diff(server.bodies[1:])) <= {horizon}
 
 
 def test_prefetch_asks_before_the_chunk_ends_and_drops_the_steps_already_run():
@@ -148,10 +154,12 @@ def test_clear_waits_for_the_request_in_flight_before_the_next_episode_asks():
 
 
 def test_prefetch_that_leaves_nothing_to_execute_is_refused():
-    check_prefetch(3, 5)
+    check_prefetch(4, 5)
     check_prefetch(4, None)  # the chunk's length is known at its first answer
-    with pytest.raises(ValueError, match="--prefetch-steps <= 3"):
-        check_prefetch(4, 5)
+    with pytest.raises(ValueError, match="--prefetch-steps <= 4"):
+        check_prefetch(5, 5)  # asked before its chunk began
+    with pytest.raises(ValueError, match="--prefetch-steps <= 6"):
+        check_prefetch(7, None, chunk=8)
     with pytest.raises(ValueError, match="--prefetch-steps must be an integer >= 0"):
         check_prefetch(-1, 5)
     queue = ActionQueue(horizon=None, prefetch=4)
@@ -163,8 +171,10 @@ def test_prefetch_that_leaves_nothing_to_execute_is_refused():
 def test_the_flag_is_checked_before_any_episode():
     with pytest.raises(ValueError, match="--prefetch-steps is for --policy"):
         PolicySpec(name="tinyvla", prefetch_steps=2)
+    with pytest.raises(ValueError, match="--prefetch-steps <= 4"):
+        PolicySpec(name="openpi", url="ws://127.0.0.1:1", replan_steps=5, prefetch_steps=5)
+    with pytest.raises(ValueError, match="--prefetch-steps <= 4"):  # openpi's default: 5 executed
+        PolicySpec(name="openpi", url="ws://127.0.0.1:1", prefetch_steps=9)
     with pytest.raises(ValueError, match="--prefetch-steps <= 3"):
-        PolicySpec(name="openpi", url="ws://127.0.0.1:1", replan_steps=5, prefetch_steps=4)
-    with pytest.raises(ValueError, match="--prefetch-steps <= 2"):
-        OftPolicyConfig(url="http://127.0.0.1:1", replan_steps=4, prefetch_steps=3)
+        OftPolicyConfig(url="http://127.0.0.1:1", replan_steps=4, prefetch_steps=4)
     assert PolicySpec(name="remote-oft", url="http://127.0.0.1:1", prefetch_steps=2).kwargs("spatial")["prefetch_steps"] == 2

@@ -2,18 +2,21 @@
 (`openpi`, `oft`) and part of a fork's snapshot.
 
 Each chunk is aligned to the step of the observation it was asked for: its action i is for that
-step + i, and no action past `horizon` (`--replan-steps`) steps after its observation is executed.
+step + i. Each chunk executes `horizon` actions (`--replan-steps`; None: the rest of the chunk).
 
 - `prefetch` = 0 (the default, as openpi's and OFT's LIBERO evals): when the queue is empty the
   server is asked from this step's observation and the episode waits for the answer.
 - `prefetch` = P >= 1 (`--prefetch-steps`, issue 22 item 4): once P or fewer actions are left after
   a step's action is taken, the request for that step's observation is encoded on the calling
   thread (it reads the frames, which the env's GL context draws) and sent from a worker thread, so
-  the server answers while the physics runs the last queued actions. Its chunk then starts with
-  the actions for steps that were executed from the old chunk meanwhile; those are dropped. The
-  policy therefore acts on an observation up to P + 1 steps old: this is a change of the method
-  (LeRobot's asynchronous inference trades the same staleness for the same overlap), so it is off
-  unless asked for. The outcome does not depend on how fast the server answers.
+  the server answers while the physics runs the last queued actions. Its chunk starts with the
+  actions for the steps executed from the old chunk meanwhile (at most P + 1); those are dropped
+  and the next `horizon` are executed, so requests go out as often as without prefetching, P steps
+  earlier. The policy therefore acts on an observation up to P + 1 steps older than it would: a
+  change of the method (LeRobot's asynchronous inference trades the same staleness for the same
+  overlap), so it is off unless asked for. The outcome does not depend on how fast the server
+  answers. With the whole chunk executed (OFT's default) the dropped actions are lost: each
+  chunk then executes K - (P + 1) of its K.
 
 A snapshot holds the queue as it was at its step (copies), with a prefetched chunk still in flight
 awaited first: restoring it puts back exactly those actions, so a restored or forked episode
@@ -35,15 +38,20 @@ Encode = Callable[[], Any]  # this step's request body (called on the episode's 
 Send = Callable[[Any], Sequence[np.ndarray]]  # the server's whole chunk for a body
 
 
-def check_prefetch(prefetch: int, horizon: int | None) -> None:
-    """`prefetch` must leave at least one action of every chunk to execute: P + 1 < horizon."""
+def check_prefetch(prefetch: int, horizon: int | None, chunk: int | None = None) -> None:
+    """The next request goes out while the current chunk runs (P < horizon), and every chunk keeps
+    an action after the ones already run (P + 1 < its length, where that is known)."""
     if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0:
         raise ValueError(f"--prefetch-steps must be an integer >= 0, got {prefetch!r}")
-    if prefetch and horizon is not None and prefetch + 1 >= horizon:
+    if prefetch and horizon is not None and prefetch >= horizon:
         raise ValueError(
-            f"--prefetch-steps {prefetch} needs chunks of more than {prefetch + 1} executed actions (the "
-            f"first {prefetch + 1} of a prefetched chunk are for steps already run), and {horizon} are "
-            f"executed here: use --prefetch-steps <= {horizon - 2}"
+            f"--prefetch-steps {prefetch} asks before a chunk of {horizon} executed actions has begun: "
+            f"use --prefetch-steps <= {horizon - 1}"
+        )
+    if prefetch and chunk is not None and prefetch + 1 >= chunk:
+        raise ValueError(
+            f"--prefetch-steps {prefetch} leaves nothing of the server's {chunk}-action chunks (the first "
+            f"{prefetch + 1} are for steps already run): use --prefetch-steps <= {chunk - 2}"
         )
 
 
@@ -107,15 +115,15 @@ class ActionQueue:
         return action
 
     def _window(self, chunk: Sequence[np.ndarray], drop: int) -> list[np.ndarray]:
-        """The actions of `chunk` to execute: those after the `drop` already-run steps, up to the
-        horizon."""
+        """The actions of `chunk` to execute: `horizon` of them (or the rest) after the `drop`
+        already-run steps."""
         actions = [np.array(a, dtype=np.float64) for a in chunk]
         if not actions:
             raise ValueError("the policy server answered an empty action chunk")
-        end = len(actions) if self.horizon is None else min(self.horizon, len(actions))
-        if drop >= end:
-            check_prefetch(self.prefetch, end)  # says what to use instead
-            raise ValueError(f"a {end}-action chunk asked {drop} steps ahead has no action left to execute")
+        if drop >= len(actions):
+            check_prefetch(self.prefetch, None, len(actions))  # says what to use instead
+            raise ValueError(f"a {len(actions)}-action chunk asked {drop} steps ahead has no action left")
+        end = len(actions) if self.horizon is None else drop + self.horizon
         return actions[drop:end]
 
     def _settle(self) -> None:

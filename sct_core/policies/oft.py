@@ -97,11 +97,11 @@ class OftPolicy:
         self._http.close()
 
     def check_prefetch_with(self, obs: Observation) -> None:
-        """With --prefetch-steps and no --replan-steps the executed part is the whole answer, whose
+        """With --prefetch-steps the chunk must be longer than the steps it is asked ahead, and its
         length only the server knows: ask it once for `obs` (a run's set-up check, before the
         first episode) and check the prefetch against it."""
-        if self.config.prefetch_steps and self.config.replan_steps is None:
-            check_prefetch(self.config.prefetch_steps, len(self.chunk(obs)))
+        if self.config.prefetch_steps:
+            check_prefetch(self.config.prefetch_steps, None, len(self.chunk(obs)))
 
     # --- the wire -------------------------------------------------------------------------------
     def request(self, obs: Observation) -> bytes:

@@ -17,13 +17,13 @@ class ForkControls(Protocol):
     def request_fork(self, bare: bool, before: bool = False) -> None: ...
 
 
-def fork_words(step: int, steps: int) -> str:
-    """What the buttons do at the timeline's page step `step` of a run of `steps` records."""
+def fork_words(step: int, steps: int, finished: bool = False) -> str:
+    """What the buttons do at the timeline's page step `step` of a run of `steps` records
+    (`finished`: the run has ended; its last step then has nothing after it)."""
     if steps == 0 or step == 0:
         return "_at step 0 (the reset): **after** branches from the reset; **before**: nothing to re-decide_"
-    kept_after = (
-        f"keeps steps 1-{step}, runs on from {step + 1}" if step < steps else "the run has ended here"
-    )
+    ended = finished and step >= steps
+    kept_after = "the run has ended here" if ended else f"keeps steps 1-{step}, runs on from {step + 1}"
     kept_before = f"keeps steps 1-{step - 1}" if step > 1 else "keeps no step"
     return (
         f"_at step {step}: **after** {kept_after}; **before** {kept_before} and decides step {step} "
@@ -43,8 +43,8 @@ class ForkButtons:
             lambda event: controls.request_fork(event.target.value.startswith("Without"), before=True)
         )
 
-    def show_at(self, step: int, steps: int) -> None:
-        self.words.content = fork_words(step, steps)
+    def show_at(self, step: int, steps: int, finished: bool = False) -> None:
+        self.words.content = fork_words(step, steps, finished)
 
     def show_state(self, reason: str) -> None:
         """Hide the buttons and say why (viser's button groups cannot be disabled)."""

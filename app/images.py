@@ -48,6 +48,7 @@ def not_checked(module_c: bool, min_steps: int) -> tuple[str, str]:
 
 
 NO_IMAGE = "no success image for this task (press Warm up on the Memory tab)"
+NO_IMAGE_YET = "no success image for this task yet (the warm-up runs in the background)"
 
 
 def composite(
@@ -85,13 +86,15 @@ def composite(
     return out
 
 
-def match_lines(diag: TerminationDiagnostics | None, reason: str = "no check at this step") -> str:
+def match_lines(
+    diag: TerminationDiagnostics | None, reason: str = "no check at this step", no_image: str = NO_IMAGE
+) -> str:
     """Markdown list of the matches with exact scores (the picture shows rounded ones); `reason`
-    says why there is no check when `diag` is None."""
+    says why there is no check when `diag` is None, `no_image` why there is nothing to match."""
     if diag is None:
         return f"Nearest success memories: {reason}."
     if not diag.top or not np.isfinite(diag.best_score):
-        return f"Nearest success memories: {NO_IMAGE}."
+        return f"Nearest success memories: {no_image}."
     rows = [
         f"#{k + 1} memory {int(i)}: S = {float(s):.4f} ({'above' if s > diag.threshold else 'below'} τ)"
         for k, (i, s) in enumerate(diag.top)
@@ -114,6 +117,7 @@ class ImagesView:
     def __init__(self, server: viser.ViserServer, camera: str = "agentview"):
         self.camera = camera
         self.view = "camera"
+        self.no_image = NO_IMAGE  # NO_IMAGE_YET while a background warm-up fills the memory
         self._label = f"camera ({camera}) · top-3 success memories"
         self.image = server.gui.add_image(composite(None, None), label=self._label, format="jpeg")
         # shown when the policy's frames are not the camera's own view (LIBERO): the policy's
@@ -170,7 +174,7 @@ class ImagesView:
         self._camera_frame = frame
         self._last = (diag, reason)
         self.image.image = self._composite(frame, diag, reason[0])
-        self.caption.content = match_lines(diag, reason[1])
+        self.caption.content = match_lines(diag, reason[1], self.no_image)
 
 
 def thumbnails(images: np.ndarray, count: int = 8, side: int = 56) -> np.ndarray | None:

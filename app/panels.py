@@ -319,7 +319,7 @@ class TimelinePanel:
 
         self.jump.on_update(jump)
 
-    def show(self, steps: int, at: int) -> None:
+    def show(self, steps: int, at: int, finished: bool = False) -> None:
         self._muted = True
         try:
             if self.slider.max != max(1, steps):
@@ -329,7 +329,7 @@ class TimelinePanel:
                 self.slider.value = at
         finally:
             self._muted = False
-        self.forks.show_at(at, steps)
+        self.forks.show_at(at, steps, finished)
 
     def show_log(self, lines: list[LogLine], cursor: int | None = None) -> None:
         self.log.content = render_log(lines, cursor)

@@ -14,7 +14,7 @@ import viser
 from app.events import LogLine, add_knob_line, record_lines
 from app.gauges import Thresholds
 from app.history import History
-from app.images import not_checked
+from app.images import NO_IMAGE, NO_IMAGE_YET, not_checked
 from app.layout import Page
 from app.scene_view import SceneView
 from app.step_rate import StepRate
@@ -268,8 +268,9 @@ class AppView(KeptRuns):
     def _show_timeline(self) -> None:
         n = len(self.records)
         at = n if self.cursor is None else self.cursor
-        self.page.timeline.show(n, at)
-        self.page.knobs.forks.show_at(at, n)
+        finished = self.result is not None
+        self.page.timeline.show(n, at, finished)
+        self.page.knobs.forks.show_at(at, n, finished)
 
     def _show_log(self) -> None:
         self.page.timeline.show_log(self.log, self.cursor)
@@ -364,8 +365,9 @@ class AppView(KeptRuns):
         self._beside = f"{text} (steps use the memory without it until it is ready)" if running else None
         self._show_state()
         self.page.memory.show_progress(done, total, text)
-        if running:
-            line = f"background warm-up of {task_key}: episode {done + 1}/{total}"
+        self.page.images.no_image = NO_IMAGE_YET if running else NO_IMAGE
+        line = f"background warm-up of {task_key}: episode {done + 1}/{total}"
+        if running and all(old.text != line for old in self.log):  # progress may repeat a count
             self.log.append(LogLine(0, line, "warm-up"))
             self._show_log()
 

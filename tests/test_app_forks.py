@@ -86,7 +86,9 @@ def test_the_buttons_say_what_each_fork_keeps():
         "_at step 30: **after** keeps steps 1-30, runs on from 31; **before** keeps steps 1-29 and "
         "decides step 30 again with the knobs as set now_"
     )
-    assert "the run has ended here" in fork_words(60, 60)
+    assert "the run has ended here" in fork_words(60, 60, finished=True)
+    # the latest step of a run that goes on (paused, or playing): a fork after it runs on
+    assert "**after** keeps steps 1-3, runs on from 4" in fork_words(3, 3, finished=False)
     assert "nothing to re-decide" in fork_words(0, 60)
 
 

@@ -39,7 +39,11 @@ def test_the_page_steps_during_the_background_warm_up_and_the_next_step_uses_its
             record, warming, images = app.worker.call(step_while_warming)
             assert record is not None and warming and images == 0
             assert record.termination.best_index == -1  # module C had no success image to match
+            caption = app.view.page.images.caption.content
+            assert "yet (the warm-up runs in the background)" in caption and "press Warm up" not in caption
         wait_for(lambda: app.worker.call(lambda: app.background is None))
+        progress = [line.text for line in app.view.log if line.text.startswith("background warm-up")]
+        assert len(progress) == len(set(progress))  # each episode's count once
 
         assert app.memory.num_images(key) == 2 and app.memory_path.exists()  # saved for the next start
         assert app.stack.controller.memory is app.memory

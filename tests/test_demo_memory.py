@@ -190,12 +190,15 @@ def test_eval_starts_from_the_demos_and_records_their_provenance(stack, demos, t
     assert ExperienceMemory.load(out / DEMO_MEMORY_FILE) == reference
 
 
-def test_a_resume_reuses_the_built_demo_memory(demos, tmp_path, monkeypatch):
+def test_a_resume_reuses_the_built_demo_memory(demos, tmp_path, monkeypatch, capsys):
     import sct_core.evaluation.eval_plan as plan
 
     out = tmp_path / "run"
     argv = [*SMALL_EVAL, "--memory-demos", str(demos), "--out", str(out)]
     assert eval_main(argv) == 0
+    built = ExperienceMemory.load(out / DEMO_MEMORY_FILE)
+    said = f"--memory-demos: {built.num_steps(KEY)} pairs and 2 success images over 1 tasks"
+    assert f"{said} (built)" in capsys.readouterr().err  # the user sees what the demos gave
 
     def no_build(*args, **kwargs):
         raise AssertionError("built again")
@@ -203,6 +206,7 @@ def test_a_resume_reuses_the_built_demo_memory(demos, tmp_path, monkeypatch):
     monkeypatch.setattr(plan, "build_demo_memory", no_build)
     assert eval_main([*argv, "--episodes-per-task", "2"]) == 2  # other settings: refused
     assert eval_main(argv) == 0  # the same run: resumed from its folder, nothing built
+    assert f"{said} (loaded from {out / DEMO_MEMORY_FILE})" in capsys.readouterr().err
     (out / DEMO_MEMORY_FILE).write_bytes(b"torn")  # a damaged copy is not used: built again
     with pytest.raises(AssertionError, match="built again"):
         eval_main(argv)

@@ -241,8 +241,13 @@ def with_demos(cfg: EvalConfig, per_suite, memory: ExperienceMemory) -> tuple[Ex
         atomic_write_text(
             cfg.out / DEMO_PROVENANCE_FILE, json.dumps({"key": key, "provenance": provenance}, indent=2)
         )
-        built = demos, provenance
+        built, how = (demos, provenance), "built"
+    else:
+        how = f"loaded from {cfg.out / DEMO_MEMORY_FILE}"
     demos, provenance = built
+    keys = demos.tasks()
+    pairs, images = sum(demos.num_steps(k) for k in keys), sum(demos.num_images(k) for k in keys)
+    print(f"--memory-demos: {pairs} pairs and {images} success images over {len(keys)} tasks ({how})", file=sys.stderr)
     out = copy_memory(memory)
     out.merge(demos)
     return out, provenance

@@ -35,6 +35,8 @@ MAX_TABLE_ROWS = 200  # a 500-episode run lists the first 200 of the filter (the
 
 def check_folder(folder: Path) -> None:
     """One-line `ValueError` unless `folder` is an eval output folder with evaluated episodes."""
+    if not Path(folder).is_dir():
+        raise ValueError(f"--from {folder}: no such folder")
     if not (Path(folder) / "episodes.jsonl").is_file():
         raise ValueError(f"--from {folder}: not a `vla-sct eval` output folder (no episodes.jsonl)")
     if not list_episodes(folder):

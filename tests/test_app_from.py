@@ -116,6 +116,8 @@ def test_a_folder_that_is_not_an_eval_output_is_refused_in_one_line(tmp_path, ca
     assert main(["--from", str(tmp_path)], "vla-sct app") == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "no episodes.jsonl" in err
+    with pytest.raises(ValueError, match="no such folder"):
+        check_folder(tmp_path / "typo")
 
 
 def test_the_tau_slider_moves_the_would_stop_marker_without_a_re_run(app, folder):

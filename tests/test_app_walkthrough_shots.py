@@ -7,7 +7,9 @@ leaving the docs' picture when VLA_SCT_DOC_SHOTS=docs is set:
 2. tune a threshold by slider (`vla-sct app --tune-from DIR`): a τ typed into the Tune tab's
    slider reaches the session, the SCT knobs tab and the Tune tab's line (app-tune.png);
 3. replay a run in Rerun (`vla-sct replay FILE --web`): the real command serves Rerun's web viewer
-   for the episode the page just recorded, and headless Chromium draws it (app-rerun.png)."""
+   for the episode the page just recorded, and headless Chromium draws it (app-rerun.png). Only
+   with VLA_SCT_DOC_SHOTS set: software WebGL takes minutes to draw the viewer here; the command's
+   start and stop are tests/test_app_replay_web.py's."""
 
 from __future__ import annotations
 
@@ -127,6 +129,12 @@ def red_in_the_plots(page) -> int:
     return int(((r > 180) & (g < 90) & (b < 90)).sum())
 
 
+@pytest.mark.skipif(
+    not SHOTS,
+    reason="draws Rerun's web viewer under software WebGL (minutes, unbounded on a loaded host): only "
+    "when refreshing docs/app-rerun.png (VLA_SCT_DOC_SHOTS=docs); the command itself is tested in "
+    "tests/test_app_replay_web.py",
+)
 def test_replay_the_recorded_episode_in_rerun_web(app):
     _session, _url, recordings = app
     files = sorted(Path(recordings).glob("**/*.rrd"), key=lambda p: p.stat().st_mtime)

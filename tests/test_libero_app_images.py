@@ -67,7 +67,7 @@ def _started(env: str, warmup_at_start: bool | None) -> list[str]:
         memory_path=None,
         stack=SimpleNamespace(features=SimpleNamespace(dim=256)),
         needs_warm_up=lambda: True,
-        requests=SimpleNamespace(request_warm_up=lambda: calls.append("warm-up")),
+        warm_up_in_background=lambda: calls.append("warm-up"),  # beside the page (app.warmup_background)
         view=SimpleNamespace(show_note=lambda text: calls.append(f"note: {text}")),
     )
     suite = "libero_spatial" if env == "libero" else "spatial"
@@ -78,7 +78,7 @@ def _started(env: str, warmup_at_start: bool | None) -> list[str]:
 
 
 def test_libero_opens_without_waiting_for_the_warm_up():
-    assert _started("embedded", None) == ["warm-up"]  # seconds there: warmed before use, as before
+    assert _started("embedded", None) == ["warm-up"]  # seconds there: warmed at start, beside the page
     (note,) = _started("libero", None)  # minutes there: the page is usable at once and says why
     assert note.startswith("note: ") and "Warm up" in note and "Memory tab" in note
     assert _started("libero", True) == ["warm-up"]

@@ -12,11 +12,32 @@ by then cannot be."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from sct_core.features import LazyFeature
 from sct_core.memory import ExperienceMemory
+
+
+@dataclass(frozen=True)
+class MemoryParts:
+    """Which parts of a success's memory entries are kept: the (v, action) pairs module B's
+    perturber reads and the success image module C's terminator reads. Keeping only what a run's
+    modules read changes no outcome and saves the late-drawn v of every stored step (a frame and a
+    feature each) where B is off."""
+
+    pairs: bool = True
+    images: bool = True
+
+    @classmethod
+    def read_by(cls, config: Any) -> MemoryParts:
+        """The parts the modules `config` (an `SCTConfig`) switches on read: B the pairs, C the
+        images (the gates read no memory)."""
+        return cls(pairs=bool(config.module_ab), images=bool(config.module_c))
+
+
+ALL_PARTS, NO_PARTS = MemoryParts(), MemoryParts(pairs=False, images=False)
 
 
 @dataclass
@@ -55,16 +76,19 @@ class MemoryTrail:
             end = min(end, self.grasp_end)
         return end
 
-    def delta(self, key: str, succeeded: bool, memory_scope: str) -> ExperienceMemory:
-        """The memory entries for task `key` (empty unless the episode succeeded)."""
+    def delta(
+        self, key: str, succeeded: bool, memory_scope: str, parts: MemoryParts = ALL_PARTS
+    ) -> ExperienceMemory:
+        """The memory entries for task `key` (empty unless the episode succeeded), of `parts`."""
         delta = ExperienceMemory()
         if not succeeded or self.first_goal is None:
             return delta
         end = self.stored_steps(succeeded, memory_scope)
-        if end > 0:
+        if end > 0 and parts.pairs:
             feats = [f.value for f in self.features[:end]]
             delta.extend(key, np.stack(feats), np.stack(self.acts[:end]))
-        delta.add_images(key, self.success_image)
+        if parts.images:
+            delta.add_images(key, self.success_image)
         return delta
 
     def copy(self) -> MemoryTrail:

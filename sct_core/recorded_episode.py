@@ -123,7 +123,7 @@ class RecordedEpisode(Finishing):
             self.step()
         return self.result
 
-    def memory_delta(self) -> ExperienceMemory:
+    def memory_delta(self, parts=None) -> ExperienceMemory:
         """A replay adds nothing to the memory (the run that was recorded already did)."""
         return ExperienceMemory()
 

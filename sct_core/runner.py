@@ -28,7 +28,7 @@ import numpy as np
 from sct_core.config import SCTConfig, config_to_dict, modules_name
 from sct_core.controller import ControllerDecision, SCTController
 from sct_core.envs.base import Env, Observation, find_task
-from sct_core.episode_memory import MemoryTrail
+from sct_core.episode_memory import ALL_PARTS, MemoryParts, MemoryTrail
 from sct_core.episode_results import (
     Finishing,
     check_policy_action,
@@ -287,12 +287,12 @@ class Episode(Finishing):
                 self.step()
         return self.result
 
-    def memory_delta(self) -> ExperienceMemory:
-        """What this finished episode adds to the experience memory (empty unless it succeeded).
-        Its features are computed here (`MemoryTrail.delta`): call it before the env is closed or
-        moves to another LIBERO task."""
+    def memory_delta(self, parts: MemoryParts = ALL_PARTS) -> ExperienceMemory:
+        """What this finished episode adds to the experience memory (empty unless it succeeded;
+        only `parts` of it). Its features are computed here (`MemoryTrail.delta`): call it before
+        the env is closed or moves to another LIBERO task."""
         scope = self.controller.config.memory_scope
-        return self._trail.delta(self.task.key, self.result.outcome == "success", scope)
+        return self._trail.delta(self.task.key, self.result.outcome == "success", scope, parts)
 
     # -- internals -----------------------------------------------------------------------------
     def _record(self, decision: ControllerDecision, goal: bool, timings: dict) -> StepRecord:

@@ -32,6 +32,7 @@ SMALL = [
     "--round-size", "2", "--max-steps", "60", "--image-size", "64", "--record", "none",
 ]  # fmt: skip
 VOLATILE = ("wall_time_s",)
+ROWS = ("none", "ab", "c", "all")
 
 
 def episodes(out: Path) -> dict[tuple, dict]:
@@ -270,3 +271,25 @@ def test_policy_args_reach_the_policy(tmp_path):
     bad = tmp_path / "bad"  # a bad value stops the run before its first episode (issue #11)
     assert eval_main([*argv, "--policy-args", "preset=nonsense", "--out", str(bad)]) == 2
     assert not episodes(bad)
+
+
+def test_rows_keep_only_the_memory_their_modules_read_and_their_episodes_are_unchanged(reference, tmp_path):
+    """Without --save-memory a row merges only what its own modules read (B: the pairs, C: the
+    success images; the baseline: nothing), and every episode is the one of the reference run,
+    whose --save-memory made every row keep its whole memory."""
+    out = tmp_path / "lean"
+    assert eval_main([*SMALL, "--modules", "ablation", "--out", str(out)]) == 0
+    assert episodes(out) == episodes(reference)
+    store, ref = ResultsStore(out), ResultsStore(reference)
+    warm = store.load_checkpoint("warmup")[1]
+    assert warm == ref.load_checkpoint("warmup")[1]
+    key = "spatial/0"
+    wins = {r: sum(e["outcome"] == "success" for (row, _), e in episodes(out).items() if row == r) for r in ROWS}
+    assert all(wins[r] > 0 for r in ROWS)  # every row had a success whose delta was kept or left
+    for row, (pairs, images) in {"none": (0, 0), "ab": (1, 0), "c": (0, 1), "all": (1, 1)}.items():
+        full, lean = ref.load_checkpoint(row)[1], store.load_checkpoint(row)[1]
+        grown_steps = full.num_steps(key) - warm.num_steps(key)
+        grown_images = full.num_images(key) - warm.num_images(key)
+        assert grown_steps > 0 and grown_images > 0  # the reference row grew both parts
+        assert lean.num_steps(key) == warm.num_steps(key) + pairs * grown_steps, row
+        assert lean.num_images(key) == warm.num_images(key) + images * grown_images, row

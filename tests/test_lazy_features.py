@@ -15,6 +15,7 @@ import pytest
 from test_render_on_demand import CAMERAS, ProbeEnv
 
 from sct_core.controller import SCTController
+from sct_core.episode_memory import ALL_PARTS, MemoryParts
 from sct_core.envs.tabletop.env import TabletopEnv
 from sct_core.features import ImageFeatures, LazyFeature, PolicyFeatures, feature_of
 from sct_core.memory import ExperienceMemory
@@ -159,6 +160,24 @@ def test_bare_scripted_episodes_draw_agentview_only_for_a_successes_memory():
     states = sorted(s for c, _, s in env.drawn[1:])
     assert len(env.drawn) == 1 + stored and len(set(states)) == stored
     assert [env.steps_of[s] for s in states] == list(range(stored))
+
+
+def test_a_success_kept_for_its_image_only_draws_no_v_and_pairs_only_keeps_no_image():
+    env = ProbeEnv("spatial", cameras=CAMERAS)
+    with _stack("scripted", env=env) as stack:
+        key = stack.task(TASK).key
+        ok = stack.episode(TASK, INIT, 7, controller=_controller(stack, "none", ExperienceMemory(), False))
+        assert ok.run().outcome == "success"
+        drawn = len(env.drawn)  # the success image
+        images = ok.memory_delta(MemoryParts(pairs=False, images=True))
+        assert len(env.drawn) == drawn  # module C's image was at hand; no step's v was drawn
+        pairs = ok.memory_delta(MemoryParts(pairs=True, images=False))
+        full = ok.memory_delta(ALL_PARTS)
+    assert (images.num_steps(key), images.num_images(key)) == (0, 1)
+    assert np.array_equal(images.success_images(key), full.success_images(key))
+    assert pairs.num_images(key) == 0 and pairs.num_steps(key) == full.num_steps(key) > 0
+    assert np.array_equal(pairs.features(key), full.features(key))
+    assert np.array_equal(pairs.actions(key), full.actions(key))
 
 
 def test_a_forked_episode_gives_the_memory_of_the_unforked_one():

@@ -13,6 +13,7 @@ from sct_core.atomic import atomic_write_text
 from sct_core.config import SCTConfig, config_to_dict
 from sct_core.demo_memory import TrailRule, build_demo_memory, check_demo_folders, demo_folders, memory_sha256
 from sct_core.envs.base import TaskSpec
+from sct_core.episode_memory import ALL_PARTS, NO_PARTS, MemoryParts
 from sct_core.evaluation.eval_config import EvalConfig
 from sct_core.evaluation.jobs import STATES_DIR, EpisodeJob, close_stacks, stack_for
 from sct_core.features import features_for
@@ -82,10 +83,19 @@ def jobs_of(
             trace_dir=None if trace_dir is None else str(trace_dir),
             states_dir=None if trace_dir is None else str(cfg.out / STATES_DIR),
             counterfactual=cfg.counterfactual and modules != "none",
-            keep_memory=row == "warmup" or not cfg.frozen_memory,  # the warm-up fills even a frozen memory
+            memory=kept_parts(cfg, row, run_of[s]),
         )
         for i, (s, t, n) in enumerate(specs)
     ]
+
+
+def kept_parts(cfg: EvalConfig, row: str, spec) -> MemoryParts:
+    """What of a success's memory delta the row merges: all of it for the warm-up (every row
+    starts from its memory, even a frozen one) and for --save-memory (the file is the whole
+    memory); nothing under --frozen-memory; otherwise what the row's own modules read."""
+    if row == "warmup" or cfg.save_memory:
+        return ALL_PARTS
+    return NO_PARTS if cfg.frozen_memory else MemoryParts.read_by(spec.controller_config())
 
 
 def eval_inits(cfg: EvalConfig):

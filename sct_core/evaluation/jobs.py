@@ -9,6 +9,7 @@ from pathlib import Path
 
 from sct_core.config import SCTConfig
 from sct_core.controller import SCTController
+from sct_core.episode_memory import ALL_PARTS, NO_PARTS, MemoryParts
 from sct_core.episode_results import describe_error, episode_result, with_error
 from sct_core.episode_states import StateLog
 from sct_core.evaluation.counterfactual import run_with_branch
@@ -33,7 +34,7 @@ class EpisodeJob:
     trace_dir: str | None = None  # per-step traces go to <trace_dir>/<episode id>.parquet
     states_dir: str | None = None  # recorded states go to <states_dir>/<episode id>.states.npz
     counterfactual: bool = False  # also run the modules-off branch (evaluation/counterfactual.py)
-    keep_memory: bool = True  # False (--frozen-memory): its memory delta is never merged, skip it
+    memory: MemoryParts = ALL_PARTS  # what of a success's memory delta the run merges (eval_plan)
 
     @property
     def task_key(self) -> str:
@@ -120,17 +121,19 @@ def run_job(job: EpisodeJob, memory: ExperienceMemory) -> tuple[EpisodeResult, E
     if states is not None and states.written is not None:
         path, sha = states.written
         result = dataclasses.replace(result, states={"file": f"{STATES_DIR}/{path.name}", "sha256": sha})
-    return episode_delta(episode, result, job.keep_memory)
+    return episode_delta(episode, result, job.memory)
 
 
-def episode_delta(episode, result: EpisodeResult, keep: bool) -> tuple[EpisodeResult, ExperienceMemory]:
+def episode_delta(
+    episode, result: EpisodeResult, parts: MemoryParts
+) -> tuple[EpisodeResult, ExperienceMemory]:
     """The episode's memory delta, computed now (the features of a success's steps are drawn here,
-    from their own states, since v is computed on demand): none when the run does not keep it, and
-    a failure computing it makes the episode an error, as one at its step would."""
-    if not keep or result.outcome != "success":
+    from their own states, since v is computed on demand): only the `parts` the run keeps, and a
+    failure computing it makes the episode an error, as one at its step would."""
+    if parts == NO_PARTS or result.outcome != "success":
         return result, ExperienceMemory()
     try:
-        return result, episode.memory_delta()
+        return result, episode.memory_delta(parts)
     except Exception as exc:  # noqa: BLE001 - one broken episode never kills the run
         return with_error(result, describe_error(exc, "memory")), ExperienceMemory()
 

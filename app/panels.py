@@ -133,7 +133,9 @@ class EpisodePanel:
         self.rerun = gui.add_button(
             "Re-run with these settings", icon=viser.Icon.REFRESH, hint="same initial state and seed"
         )
-        self.speed = gui.add_slider("Target speed (steps/s, 0 = max)", min=0, max=60, step=1, initial_value=20)
+        self.speed = gui.add_slider(
+            "Target speed (steps/s, 0 = max)", min=0, max=60, step=1, initial_value=20
+        )
         self.busy = gui.add_markdown(" ")
         self.busy_bar = gui.add_progress_bar(0.0, animated=True, visible=False)
         self.pause_on = {

@@ -11,7 +11,12 @@ import pytest
 
 from sct_core.config import with_modules
 from sct_core.evaluation.commands import eval_main
-from sct_core.evaluation.counterfactual import counterfactual_stats, counterfactual_table, effect, run_with_branch
+from sct_core.evaluation.counterfactual import (
+    counterfactual_stats,
+    counterfactual_table,
+    effect,
+    run_with_branch,
+)
 from sct_core.stack import RunSpec, build_stack
 
 TASK = 1
@@ -26,7 +31,13 @@ def test_effect_names_what_the_intervention_did():
 
 def test_stats_count_only_intervened_episodes_per_row_and_suite_and_pool():
     def ep(row, suite, cf, perturbed=0, stopped=False):
-        return {"row": row, "suite": suite, "counterfactual": cf, "perturbed_steps": perturbed, "self_stopped": stopped}
+        return {
+            "row": row,
+            "suite": suite,
+            "counterfactual": cf,
+            "perturbed_steps": perturbed,
+            "self_stopped": stopped,
+        }
 
     episodes = [
         ep("all", "spatial", {"effect": "helped"}, perturbed=5),

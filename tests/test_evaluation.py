@@ -284,7 +284,9 @@ def test_rows_keep_only_the_memory_their_modules_read_and_their_episodes_are_unc
     warm = store.load_checkpoint("warmup")[1]
     assert warm == ref.load_checkpoint("warmup")[1]
     key = "spatial/0"
-    wins = {r: sum(e["outcome"] == "success" for (row, _), e in episodes(out).items() if row == r) for r in ROWS}
+    wins = {
+        r: sum(e["outcome"] == "success" for (row, _), e in episodes(out).items() if row == r) for r in ROWS
+    }
     assert all(wins[r] > 0 for r in ROWS)  # every row had a success whose delta was kept or left
     for row, (pairs, images) in {"none": (0, 0), "ab": (1, 0), "c": (0, 1), "all": (1, 1)}.items():
         full, lean = ref.load_checkpoint(row)[1], store.load_checkpoint(row)[1]

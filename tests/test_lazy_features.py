@@ -15,8 +15,8 @@ import pytest
 from test_render_on_demand import CAMERAS, ProbeEnv
 
 from sct_core.controller import SCTController
-from sct_core.episode_memory import ALL_PARTS, MemoryParts
 from sct_core.envs.tabletop.env import TabletopEnv
+from sct_core.episode_memory import ALL_PARTS, MemoryParts
 from sct_core.features import ImageFeatures, LazyFeature, PolicyFeatures, feature_of
 from sct_core.memory import ExperienceMemory
 from sct_core.policies.spec import PolicySpec

@@ -60,7 +60,9 @@ def run(queue: ActionQueue, server: Server, steps: int, start: int = 0) -> list[
 
 
 @settings(max_examples=40, deadline=None)
-@given(k=st.integers(2, 12), horizon=st.integers(2, 12), prefetch=st.integers(0, 10), steps=st.integers(1, 40))
+@given(
+    k=st.integers(2, 12), horizon=st.integers(2, 12), prefetch=st.integers(0, 10), steps=st.integers(1, 40)
+)
 def test_every_action_is_the_one_its_chunk_meant_for_that_step(k, horizon, prefetch, steps):
     if prefetch >= horizon or prefetch + 1 >= k:
         prefetch = 0  # asked before its chunk began, or nothing of a chunk left (validated: below)
@@ -116,7 +118,9 @@ def test_a_snapshot_waits_for_the_request_in_flight_and_a_restore_continues_the_
     other = ActionQueue(horizon=8, prefetch=3)
     other.set_state(state)
     again = run(other, Server(8), 10, start=6)
-    np.testing.assert_array_equal(np.stack(rest)[:, :2], np.stack(again)[:, :2])  # same steps, same observations
+    np.testing.assert_array_equal(
+        np.stack(rest)[:, :2], np.stack(again)[:, :2]
+    )  # same steps, same observations
     queue.close()
     other.close()
 
@@ -177,4 +181,9 @@ def test_the_flag_is_checked_before_any_episode():
         PolicySpec(name="openpi", url="ws://127.0.0.1:1", prefetch_steps=9)
     with pytest.raises(ValueError, match="--prefetch-steps <= 3"):
         OftPolicyConfig(url="http://127.0.0.1:1", replan_steps=4, prefetch_steps=4)
-    assert PolicySpec(name="remote-oft", url="http://127.0.0.1:1", prefetch_steps=2).kwargs("spatial")["prefetch_steps"] == 2
+    assert (
+        PolicySpec(name="remote-oft", url="http://127.0.0.1:1", prefetch_steps=2).kwargs("spatial")[
+            "prefetch_steps"
+        ]
+        == 2
+    )

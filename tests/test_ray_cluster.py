@@ -193,7 +193,9 @@ def test_unreachable_cluster_is_one_line_before_the_first_episode(tmp_path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"vla-sct eval: --ray-address {address}: no Ray cluster answers there")
     assert ResultsStore(out).read_episodes() == []
-    assert not out.exists() or not any(out.iterdir()), sorted(p.name for p in out.iterdir())  # nothing written
+    assert not out.exists() or not any(out.iterdir()), sorted(
+        p.name for p in out.iterdir()
+    )  # nothing written
 
 
 @pytest.mark.parametrize(

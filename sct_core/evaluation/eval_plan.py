@@ -257,7 +257,10 @@ def with_demos(cfg: EvalConfig, per_suite, memory: ExperienceMemory) -> tuple[Ex
     demos, provenance = built
     keys = demos.tasks()
     pairs, images = sum(demos.num_steps(k) for k in keys), sum(demos.num_images(k) for k in keys)
-    print(f"--memory-demos: {pairs} pairs and {images} success images over {len(keys)} tasks ({how})", file=sys.stderr)
+    print(
+        f"--memory-demos: {pairs} pairs and {images} success images over {len(keys)} tasks ({how})",
+        file=sys.stderr,
+    )
     out = copy_memory(memory)
     out.merge(demos)
     return out, provenance

@@ -210,12 +210,14 @@ EVAL_ROWS = (  # (label, modules row, initial states of task 0)
 def eval_steps(rows, steps: int, pairs: int) -> dict[str, dict[str, float]]:
     """Per-step wall time of whole episodes of the tiny VLA for each of `rows` (`EVAL_ROWS`), one
     stack as one eval worker, `--record none`: `Episode.step()` plus each finished episode's
-    `memory_delta()` (where v of a success's steps is computed since v on demand), over the
-    episodes of the row's states until `steps` steps are done; with the runner's policy / SCT /
-    env split, the memory delta's share and the frames drawn per step. The memory: `pairs`
-    synthetic pairs of the policy's features and the task's success frames."""
+    `memory_delta()` of the parts an eval row keeps (v of a success's steps is computed there,
+    on demand; the baseline keeps nothing), over the episodes of the row's states until `steps`
+    steps are done; with the runner's policy / SCT / env split, the memory delta's share and the
+    frames drawn per step. The memory: `pairs` synthetic pairs of the policy's features and the
+    task's success frames."""
     import numpy as np
 
+    from sct_core.episode_memory import MemoryParts
     from sct_core.policies.spec import PolicySpec
     from sct_core.records import episode_seed
     from sct_core.stack import RunSpec, build_stack
@@ -230,6 +232,7 @@ def eval_steps(rows, steps: int, pairs: int) -> dict[str, dict[str, float]]:
         counter = getattr(stack.env, "_frames", None)  # the env's frame counter (`FrameCache.draws`)
         for label, row, states in rows:
             controller = stack.new_controller(spec.replace(modules=row).controller_config(), memory)
+            kept = MemoryParts.read_by(controller.config)  # the baseline's successes keep nothing
             walls, parts, deltas, outcomes = [], {"policy": [], "sct": [], "env": []}, [], []
             clock, draws0 = PhysicsClock(stack.env), getattr(counter, "draws", 0)
             for k in states:
@@ -246,7 +249,7 @@ def eval_steps(rows, steps: int, pairs: int) -> dict[str, dict[str, float]]:
                     for part in parts:
                         parts[part].append(record.timings[part])
                 t0 = time.perf_counter()
-                ep.memory_delta()
+                ep.memory_delta(kept)  # what an eval row merges (`eval_plan.kept_parts`)
                 deltas.append(time.perf_counter() - t0)
                 outcomes.append(ep.result.outcome)
             del stack.env._physics_steps  # the clock's wrapper: the next row times its own

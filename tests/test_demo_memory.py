@@ -239,4 +239,4 @@ def test_bad_demo_folders_stop_the_run_before_the_first_episode(demos, tmp_path,
     assert eval_main([*argv, "--memory-demos", str(d), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert message.format(d=d) in err[-1] and "Traceback" not in "\n".join(err)
-    assert not (out / "episodes.jsonl").exists()
+    assert not out.exists()  # the run stopped before writing anything: no empty --out is left

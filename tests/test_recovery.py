@@ -591,3 +591,18 @@ def test_app_with_a_dead_policy_server_says_so_on_the_page_and_in_the_console():
         assert started(cfg, session, reason, "vla-sct app")
         assert session.view.page.outcome.content == f"**error:** {reason}"
         assert session.memory.tasks() == []  # no warm-up against a dead server
+
+
+def test_a_lock_leaves_no_folder_it_made_when_nothing_was_written_and_keeps_one_that_was(tmp_path):
+    out = tmp_path / "new" / "run"
+    with OutputLock(out):
+        assert (out / LOCK_NAME).exists()
+    assert not (tmp_path / "new").exists()  # both folders it made are gone again
+    with OutputLock(out):
+        (out / "episodes.jsonl").write_text("{}\n")
+    assert (out / "episodes.jsonl").read_text() == "{}\n" and not (out / LOCK_NAME).exists()
+    empty = tmp_path / "existing"
+    empty.mkdir()
+    with OutputLock(empty):
+        pass
+    assert empty.is_dir()  # a folder that was there before stays, empty or not

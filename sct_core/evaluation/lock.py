@@ -63,6 +63,7 @@ class OutputLock:
         self.path = Path(folder) / LOCK_NAME
         self.command = command
         self._token: str | None = None
+        self._made: list[Path] = []  # folders `acquire` created, removed again if left empty
 
     def __enter__(self) -> OutputLock:
         self.acquire()
@@ -79,7 +80,9 @@ class OutputLock:
         """Take the lock, taking over a stale one; `FolderLockedError` if a live run holds it."""
         if self.held:
             raise RuntimeError(f"{self.path} is already held by this OutputLock")
+        missing = [p for p in (self.path.parent, *self.path.parent.parents) if not p.exists()]
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._made = missing  # deepest first
         for _ in range(10):  # each retry follows a stale lock removed (by us or a racing process)
             if self._create():
                 return
@@ -99,6 +102,12 @@ class OutputLock:
         if holder is not None and holder.get("token") == self._token:
             self.path.unlink(missing_ok=True)
         self._token = None
+        for folder in self._made:  # a run stopped before writing anything leaves no empty --out
+            try:
+                folder.rmdir()  # only when empty
+            except OSError:
+                break
+        self._made = []
 
     # --- internals ---------------------------------------------------------------------------
     def _create(self) -> bool:

@@ -231,6 +231,7 @@ ROWS: dict[str, AblationRow] = {
     "knn": AblationRow(True, False, "local-memory B", {"perturber": "knn"}),
     "grasp-knn": AblationRow(True, False, "grasp-time local B", {"gate": "approach", "perturber": "knn"}),
     "learned": AblationRow(True, False, "learned gate, B", {"gate": "learned"}),
+    "learned-knn": AblationRow(True, False, "learned gate, local B", {"gate": "learned", "perturber": "knn"}),
     "grasp-knn-random": AblationRow(
         True, False, "grasp-time local B, random timing", {"gate": "random-window", "perturber": "knn"},
         reference="grasp-knn",
@@ -247,6 +248,7 @@ ROW_GROUPS: dict[str, tuple[str, ...]] = {
     "grasp-time": ("none", "grasp-knn", "grasp-knn-random", "grasp-knn-shuffled"),
     "learned-gate": ("none", "learned"),
     "grasp-knn-pair": ("none", "grasp-knn"),  # the variant alone against the baseline (more pairs per hour)
+    "variants": ("none", "grasp", "knn", "learned", "learned-knn"),  # each mechanism alone, and one pair
 }
 GROUP_NAMES = ("ablation", *ROW_GROUPS)
 

@@ -232,6 +232,13 @@ ROWS: dict[str, AblationRow] = {
     "grasp-knn": AblationRow(True, False, "grasp-time local B", {"gate": "approach", "perturber": "knn"}),
     "learned": AblationRow(True, False, "learned gate, B", {"gate": "learned"}),
     "learned-knn": AblationRow(True, False, "learned gate, local B", {"gate": "learned", "perturber": "knn"}),
+    "grasp-random": AblationRow(
+        True, False, "grasp-time B, random timing", {"gate": "random-window"}, reference="grasp"
+    ),
+    "knn-shuffled": AblationRow(
+        True, False, "local-memory B, shuffled memory", {"perturber": "knn", "memory_actions": "shuffled"},
+        reference="knn",
+    ),
     "grasp-knn-random": AblationRow(
         True, False, "grasp-time local B, random timing", {"gate": "random-window", "perturber": "knn"},
         reference="grasp-knn",
@@ -248,7 +255,8 @@ ROW_GROUPS: dict[str, tuple[str, ...]] = {
     "grasp-time": ("none", "grasp-knn", "grasp-knn-random", "grasp-knn-shuffled"),
     "learned-gate": ("none", "learned"),
     "grasp-knn-pair": ("none", "grasp-knn"),  # the variant alone against the baseline (more pairs per hour)
-    "variants": ("none", "grasp", "knn", "learned", "learned-knn"),  # each mechanism alone, and one pair
+    # each mechanism alone with its control, the learned gate alone and with the local B
+    "variants": ("none", "grasp", "grasp-random", "knn", "knn-shuffled", "learned", "learned-knn"),
 }
 GROUP_NAMES = ("ablation", *ROW_GROUPS)
 

@@ -32,6 +32,10 @@ class Args:
     """Suites to run (empty: every suite of the embedded benchmark)."""
     init_states: int = 50
     """the first N init states of each task"""
+    states: tuple[int, ...] = ()
+    """these init states instead of the first N (e.g. the failing ones while iterating)"""
+    first_state: int = 0
+    """start the first-N range here (--first-state 10 --init-states 20: states 10-29)"""
     seed_offset: int = 0
     env: str = "embedded"
     """embedded | libero (LIBERO's stored init states; the scripted stand-in's LIBERO variant)"""
@@ -39,14 +43,32 @@ class Args:
     """task ids (empty: all)"""
     json: str = ""
     """also write the per-task results (and the command's arguments) to this JSON file"""
+    trace: bool = False
+    """print one line per move change of every episode (benchmarks/expert_trace.py)"""
+    frames: str = ""
+    """with --trace: save an agentview PNG at each move change into this folder"""
 
     def __post_init__(self) -> None:
         if self.config not in ("expert", "default"):
             raise ValueError(f"--config must be 'expert' or 'default', got {self.config!r}")
-        if not 1 <= self.init_states <= 50:
-            raise ValueError(f"--init-states must be in 1..50, got {self.init_states}")
+        if not 1 <= self.init_states <= 50 or not 0 <= self.first_state <= 50 - self.init_states:
+            raise ValueError(
+                f"--first-state + --init-states must stay in 0..50, "
+                f"got {self.first_state} + {self.init_states}"
+            )
+        if any(not 0 <= k < 50 for k in self.states):
+            raise ValueError(f"--states must be init states in 0..49, got {self.states}")
+        if self.frames and not self.trace:
+            raise ValueError("--frames needs --trace")
         if self.env not in ("embedded", "libero"):
             raise ValueError(f"--env must be 'embedded' or 'libero', got {self.env!r}")
+
+
+def describe(args: Args) -> str:
+    """The init states a run used, as the table's header says them."""
+    if args.states:
+        return ", ".join(map(str, args.states))
+    return f"{args.first_state}-{args.first_state + args.init_states - 1}"
 
 
 def run_episode(
@@ -80,8 +102,10 @@ def main() -> None:
     args = tyro.cli(Args)
     import json
     import sys
+    from functools import partial
 
     import numpy as np
+    from expert_trace import traced_episode
 
     from sct_core.envs.factory import suites_for
     from sct_core.policies.scripted import ScriptedPolicyConfig
@@ -95,12 +119,14 @@ def main() -> None:
         for task in env.tasks():
             if args.tasks and task.task_id not in args.tasks:
                 continue
+            states = list(args.states) or list(range(args.first_state, args.first_state + args.init_states))
+            episode = partial(traced_episode, frames=args.frames) if args.trace else run_episode
             results = [
-                run_episode(env, policy, task, k, seed=k)
-                for k in tqdm(range(args.init_states), desc=f"{suite}/{task.name}"[:60], leave=False)
+                episode(env, policy, task, k, seed=k)
+                for k in tqdm(states, desc=f"{suite}/{task.name}"[:60], leave=False, disable=args.trace)
             ]
             ok = [s for s, _ in results]
-            failed = [k for k, s in enumerate(ok) if not s]
+            failed = [k for k, s in zip(states, ok, strict=True) if not s]
             print(f"{suite}/{task.name}: {sum(ok)}/{len(ok)}, failed init states {failed}", flush=True)
             per_task.append(
                 {
@@ -109,6 +135,7 @@ def main() -> None:
                     "successes": int(sum(ok)),
                     "episodes": len(ok),
                     "mean_steps_to_success": float(np.mean([n for s, n in results if s] or [0])),
+                    "init_states": states,
                     "failed_init_states": failed,
                 }
             )
@@ -117,10 +144,7 @@ def main() -> None:
         rows.append(
             {"suite": suite, "success": float(rate), "tasks": per_task, "wall_s": time.perf_counter() - t0}
         )
-    print(
-        f"\nscripted policy ({args.env}), config={args.config}, "
-        f"init states 0-{args.init_states - 1} per task\n"
-    )
+    print(f"\nscripted policy ({args.env}), config={args.config}, init states {describe(args)} per task\n")
     print("| suite | task | success | mean steps to success |")
     print("|---|---|---|---|")
     for row in rows:
@@ -135,8 +159,13 @@ def main() -> None:
         print(f"| {row['suite']} | {100 * row['success']:.1f} % | {row['wall_s']:.0f} s |")
     if args.json:
         from sct_core.atomic import atomic_write_text
+        from sct_core.provenance import host_provenance
 
+        host = host_provenance()  # the commit it ran at, and whether the checkout had changes
         out = {
+            "commit": host["commit"],
+            "dirty": host["dirty"],
+            "host": host,
             "command": " ".join(["benchmarks/expert.py", *sys.argv[1:]]),
             "args": vars(args),
             "suites": rows,

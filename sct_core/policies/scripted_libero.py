@@ -22,14 +22,20 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from sct_core.envs.base import ActionSpec, Observation, TaskSpec
+from sct_core.policies.libero_clearance import (
+    HAND_ROOM,
+    boxes_overlap,
+    clearance,
+    finger_points,
+    hand_box,
+    obstacles,
+)
 from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
-from sct_core.policies.scripted_plans import LIFT, PAD_CLEARANCE, grasp_point
+from sct_core.policies.scripted_plans import HOVER, LIFT, PAD_CLEARANCE, grasp_point
 from sct_core.rotations import quat_multiply, quat_normalize, quat_to_matrix
 
 GRIP_HALF_WIDTH = 0.036  # objects up to this half width (along the finger axis) fit the 8 cm grip
 RIM_INSET = 0.006  # grasp this far inside the outer edge: the middle of a bowl's wall
-FINGER_REACH = 0.045  # the outer finger's outer face from the grasp point with the gripper open
-FINGER_HALF = 0.01  # half the width of a finger (and its thickness, roughly)
 # a finger this close to another body is taken as blocked: the rim nearer the robot with the hand as
 # it is is kept unless a finger would land in (or on) something, e.g. a drawer's wall
 FINGER_ROOM = 0.008
@@ -40,6 +46,10 @@ FLAT_GRIP = 0.006  # a flat object (a cream cheese box) is grasped at least this
 STALL_STEPS, STALL_DIST = 6, 0.001  # a descent that moved less than this in that many steps is over
 STALLABLE = ("descend", "lower")
 CROSS_TOL = 0.03  # xy distance to the approach point below which the plan's own descent takes over
+# the grasp lasts while the fingers still close by more than this per step (opening, 0-1), up to
+# GRASP_MAX_STEPS: LIBERO's gripper ramps, and the plan's 8 steps leave the fingers ~6 mm short of a
+# bowl's 2 mm wall, so the lift starts and they close above the rim (spatial task 2, far rim)
+GRIP_SETTLE, GRASP_MAX_STEPS = 0.01, 30
 
 
 @dataclass(frozen=True)
@@ -76,44 +86,6 @@ def pick_top(task: TaskSpec, obs: Observation) -> float:
     return np.inf
 
 
-def _obstacles(obs: Observation, exclude: str) -> list[np.ndarray]:
-    """Oriented boxes (15,) of everything but `exclude`: each geom's box where the env gives them
-    (`{name}_boxes`), else the name's world box; flat regions (nothing to hit) are left out."""
-    boxes = []
-    for key in obs.privileged:
-        if not key.endswith("_half_size") or key == f"{exclude}_half_size":
-            continue
-        name = key[: -len("_half_size")]
-        if f"{name}_boxes" in obs.privileged:
-            boxes.extend(np.asarray(obs.privileged[f"{name}_boxes"], np.float64).reshape(-1, 15))
-        elif np.asarray(obs.privileged[key])[2] > 0.003:
-            centre, half = np.asarray(obs.privileged[f"{name}_pos"]), np.asarray(obs.privileged[key])
-            boxes.append(np.concatenate([centre, np.eye(3).ravel(), half]))
-    return boxes
-
-
-def _clearance(points: np.ndarray, boxes: list[np.ndarray]) -> float:
-    """Smallest distance from any of `points` (P, 3) to any oriented box (0 inside one)."""
-    best = np.inf
-    for box in boxes:
-        local = (points - box[:3]) @ box[3:12].reshape(3, 3)  # into the box frame (R^T p)
-        outside = np.maximum(np.abs(local) - box[12:], 0.0)
-        best = min(best, float(np.linalg.norm(outside, axis=1).min()))
-    return best
-
-
-def _finger_points(grasp: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """Sample points of both open fingers around a grasp point: each finger a column from the grasp
-    height up, FINGER_REACH - FINGER_HALF along the axis on either side, FINGER_HALF wide."""
-    across = np.array([-axis[1], axis[0]])
-    points = []
-    for along in (-1.0, 1.0):
-        for w in (-FINGER_HALF, 0.0, FINGER_HALF):
-            xy = grasp[:2] + along * (FINGER_REACH - FINGER_HALF) * axis + w * across
-            points.extend([xy[0], xy[1], grasp[2] + dz] for dz in (0.0, 0.025, 0.05))
-    return np.asarray(points)
-
-
 def extent(obs: Observation, obj: str, axis: np.ndarray) -> tuple[float, float]:
     """How far `obj` reaches from its centre along +`axis` and -`axis` (xy): from its geoms' own
     boxes where the env gives them (a round bowl's world box reaches ~40 % too far diagonally),
@@ -135,12 +107,14 @@ def extent(obs: Observation, obj: str, axis: np.ndarray) -> tuple[float, float]:
 def choose_grasp(obs: Observation, obj: str, grasp_z: float) -> Grasp | None:
     """The rim grasp of a too-wide `obj` (None if it fits between the fingers): the first of the
     candidate (side, yaw) pairs, in order of preference (the rim nearer the hand, least turn),
-    whose fingers keep FINGER_ROOM from everything else, else the one with the most room."""
+    whose fingers keep FINGER_ROOM from everything else and whose hand, on its way down from the
+    hover point, touches nothing (`hand_box`); else the one with a free hand and the most finger
+    room."""
     centre = np.asarray(obs.privileged[f"{obj}_pos"])[:2]
     if sum(extent(obs, obj, finger_axis(obs.eef_quat))) / 2 <= GRIP_HALF_WIDTH:
         return None
-    boxes = _obstacles(obs, obj)
-    best: tuple[float, Grasp] | None = None
+    boxes = obstacles(obs, obj)
+    best: tuple[tuple[bool, float], Grasp] | None = None
     # the near rim with the hand turned before the far rim: far-rim grasps miss more often
     # (spatial task 1: the ramekin blocks the near rim; the far rim's grasp slipped every time)
     for far, yaw in ((f, y) for f in (False, True) for y in YAWS):
@@ -149,12 +123,15 @@ def choose_grasp(obs: Observation, obj: str, grasp_z: float) -> Grasp | None:
         near = 1.0 if (obs.eef_pos[:2] - centre) @ axis >= 0 else -1.0
         for side in (-near,) if far else (near,):
             shift = side * (reach[side] - RIM_INSET) * axis
-            room = _clearance(_finger_points(np.r_[centre + shift, grasp_z], axis), boxes)
+            point = np.r_[centre + shift, grasp_z]
+            room = clearance(finger_points(point, axis), boxes)
+            hand = hand_box(point, axis, above=HOVER)  # the hand from its hover point down
+            free = not any(boxes_overlap(hand, box, HAND_ROOM) for box in boxes)
             grasp = Grasp(float(yaw), side, shift)
-            if room >= FINGER_ROOM:
+            if room >= FINGER_ROOM and free:
                 return grasp
-            if best is None or room > best[0]:
-                best = (room, grasp)
+            if best is None or (free, room) > best[0]:
+                best = ((free, room), grasp)
     return best[1]
 
 
@@ -235,6 +212,7 @@ class LiberoScriptedPolicy(ScriptedPolicy):
         super().reset(task, seed)
         self._shifts = None  # decided on the first observation, then fixed for the episode
         self._recent: list[np.ndarray] = []  # hand positions during the current descent
+        self._grip_seen: list[float] = []  # gripper openings during the current grasp
 
     def act(self, obs: Observation) -> np.ndarray:
         if self._task is None:
@@ -247,6 +225,7 @@ class LiberoScriptedPolicy(ScriptedPolicy):
             )
             self._safe_z = max(self._table_z + LIFT, float(obs.eef_pos[2]))
         self._end_stalled_descent(obs)
+        self._hold_closing_grasp(obs)
         seen = shift_privileged(obs, self._shifts, self._table_z)
         action = super().act(seen)
         move = self._moves[0] if self._moves else None  # the move this action came from
@@ -267,6 +246,17 @@ class LiberoScriptedPolicy(ScriptedPolicy):
         if len(self._recent) > STALL_STEPS and still and self._move_steps >= STALL_STEPS:
             self._move_steps = move.max_steps  # the plan's own "gave up waiting" path: next move
             self._recent = []
+
+    def _hold_closing_grasp(self, obs: Observation) -> None:
+        """Keep the grasp move going while the fingers are still closing (see GRIP_SETTLE)."""
+        move = self._moves[0] if self._moves else None
+        if move is None or move.name != "grasp":
+            self._grip_seen = []
+            return
+        self._grip_seen = [*self._grip_seen, float(obs.gripper)]
+        closing = len(self._grip_seen) > 1 and self._grip_seen[-2] - self._grip_seen[-1] > GRIP_SETTLE
+        if closing and len(self._grip_seen) < GRASP_MAX_STEPS:
+            self._move_steps = min(self._move_steps, move.min_steps - 1)
 
     def _cross_high(self, obs: Observation, target: np.ndarray, action: np.ndarray) -> np.ndarray:
         """Rise to the safe height first, cross at it, and leave the last part to the plan."""

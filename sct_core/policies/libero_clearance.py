@@ -86,3 +86,25 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray, grow: float | np.ndarray = 0.0) 
         if abs(float(d @ axis)) > float(np.abs(axis @ ra) @ ha + np.abs(axis @ rb) @ hb):
             return False
     return True
+
+
+def any_overlap(hands: np.ndarray, boxes: np.ndarray, grow: float | np.ndarray = 0.0) -> bool:
+    """Whether any of the boxes `hands` (S, 15), all with the same axes, grown by `grow`, intersects
+    any of `boxes` (K, 15): `boxes_overlap` for all pairs at once."""
+    if len(hands) == 0 or len(boxes) == 0:
+        return False
+    ra, ha = hands[0, 3:12].reshape(3, 3), hands[0, 12:] + grow
+    rb, hb = boxes[:, 3:12].reshape(-1, 3, 3), boxes[:, 12:]
+    a_axes = np.broadcast_to(ra.T, (len(boxes), 3, 3))  # (K, 3 axes, xyz)
+    b_axes = np.transpose(rb, (0, 2, 1))
+    cross = np.cross(a_axes[:, :, None, :], b_axes[:, None, :, :]).reshape(len(boxes), 9, 3)
+    axes = np.concatenate([a_axes, b_axes, cross], axis=1)  # (K, 15, 3)
+    norm = np.linalg.norm(axes, axis=2, keepdims=True)
+    valid = norm[..., 0] > 1e-9
+    axes = axes / np.maximum(norm, 1e-9)
+    reach_a = np.abs(axes @ ra) @ ha  # (K, 15)
+    reach_b = np.einsum("klj,kj->kl", np.abs(np.einsum("kli,kij->klj", axes, rb)), hb)
+    d = boxes[None, :, :3] - hands[:, None, :3]  # (S, K, 3)
+    proj = np.abs(np.einsum("skx,klx->skl", d, axes))
+    separated = (proj > reach_a + reach_b) & valid
+    return bool((~separated.any(axis=2)).any())

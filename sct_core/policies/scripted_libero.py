@@ -30,8 +30,17 @@ from sct_core.policies.libero_clearance import (
     hand_box,
     obstacles,
 )
+from sct_core.policies.libero_heights import (
+    carry_base,
+    carry_height,
+    first_pick,
+    hand_floor,
+    path_top,
+    pick_top,
+    start_surface,
+)
 from sct_core.policies.scripted import ScriptedPolicy, ScriptedPolicyConfig
-from sct_core.policies.scripted_plans import HOVER, LIFT, PAD_CLEARANCE, grasp_point
+from sct_core.policies.scripted_plans import HOVER, LIFT, grasp_point
 from sct_core.rotations import quat_multiply, quat_normalize, quat_to_matrix
 
 GRIP_HALF_WIDTH = 0.036  # objects up to this half width (along the finger axis) fit the 8 cm grip
@@ -40,9 +49,6 @@ RIM_INSET = 0.006  # grasp this far inside the outer edge: the middle of a bowl'
 # it is is kept unless a finger would land in (or on) something, e.g. a drawer's wall
 FINGER_ROOM = 0.008
 YAWS = np.radians((0.0, 30.0, -30.0, 60.0, -60.0, 90.0))  # hand turns tried, least first
-PICK_PLACE = ("on", "in")
-ELEVATED_LIFT = 0.12  # carry height above a raised surface the object starts on (m)
-FLAT_GRIP = 0.006  # a flat object (a cream cheese box) is grasped at least this far below its top
 STALL_STEPS, STALL_DIST = 6, 0.001  # a descent that moved less than this in that many steps is over
 STALLABLE = ("descend", "lower")
 CROSS_TOL = 0.03  # xy distance to the approach point below which the plan's own descent takes over
@@ -50,6 +56,11 @@ CROSS_TOL = 0.03  # xy distance to the approach point below which the plan's own
 # GRASP_MAX_STEPS: LIBERO's gripper ramps, and the plan's 8 steps leave the fingers ~6 mm short of a
 # bowl's 2 mm wall, so the lift starts and they close above the rim (spatial task 2, far rim)
 GRIP_SETTLE, GRASP_MAX_STEPS = 0.01, 30
+# while placing, the object's and the target's xy are their body origins, the points LIBERO's `on`
+# and `in` test (< 3 cm apart): a bowl held by its rim hangs tilted up to ~50 deg (it starts leaning
+# off the ramekin: spatial task 5), where its box centre is ~3 cm from its origin
+PLACE_MOVES = ("carry", "lower", "release", "retreat")
+CARRY_MOVES = ("lift", "carry")  # the moves whose height `carry_height` sets
 
 
 @dataclass(frozen=True)
@@ -75,15 +86,6 @@ def yawed(quat: np.ndarray, yaw: float) -> np.ndarray:
     """`quat` (wxyz) turned by `yaw` about world z."""
     turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
     return quat_normalize(quat_multiply(turn, quat_normalize(quat)))
-
-
-def pick_top(task: TaskSpec, obs: Observation) -> float:
-    """Top of the first object to pick (inf when the task picks nothing)."""
-    for goal in task.subgoals:
-        if goal.predicate in PICK_PLACE and len(goal.args) == 2:
-            obj = goal.args[0]
-            return float(obs.privileged[f"{obj}_pos"][2] + obs.privileged[f"{obj}_half_size"][2])
-    return np.inf
 
 
 def extent(obs: Observation, obj: str, axis: np.ndarray) -> tuple[float, float]:
@@ -139,44 +141,15 @@ def rim_plan(task: TaskSpec, obs: Observation) -> tuple[dict[str, np.ndarray], f
     """Per privileged name, the xy shift that turns a too-wide object's centre into its rim point
     (`choose_grasp`, at the plan's grasp height) and its target's centre by the same vector; and
     the hand yaw that grasp needs (0 when nothing is too wide)."""
-    shifts: dict[str, np.ndarray] = {}
-    yaw = 0.0
-    for goal in task.subgoals:
-        if goal.predicate not in PICK_PLACE or len(goal.args) != 2 or goal.args[0] in shifts:
-            continue
-        obj, target = goal.args
-        seen = shift_privileged(obs, {}, start_surface(task, obs))
-        grasp = choose_grasp(obs, obj, float(grasp_point(seen, obj, np.zeros(2))[2]))
-        if grasp is not None:
-            shifts[obj] = grasp.shift
-            shifts.setdefault(target, grasp.shift)
-            yaw = grasp.yaw
-        break  # the hand turns for the first pick only (the plan holds one orientation)
-    return shifts, yaw
-
-
-def start_surface(task: TaskSpec, obs: Observation) -> float:
-    """The surface the first object to pick rests on: the table, or the top of whatever it stands
-    on (a cabinet, a stove, a cookie box). The plan's grasp clearance and carry height are measured
-    from `table_z`, so a bowl on a 25 cm cabinet is otherwise never lifted clear of it."""
-    table = float(np.asarray(obs.privileged["table_z"])[0])
-    for goal in task.subgoals:
-        if goal.predicate in PICK_PLACE and len(goal.args) == 2:
-            obj = goal.args[0]
-            bottom = obs.privileged[f"{obj}_pos"][2] - obs.privileged[f"{obj}_half_size"][2]
-            return max(table, float(bottom))
-    return table
-
-
-def carry_base(surface: float, table: float, top: float) -> float:
-    """The `table_z` to tell the plan, whose grasp clearance (`table_z + PAD_CLEARANCE`) and carry
-    height (`table_z + LIFT`) it sets: the surface under the object, except that an object high up
-    (on the cabinet) is carried only ELEVATED_LIFT above its surface (the full LIFT there takes the
-    hand to the edge of the arm's workspace, where the carry crawls and runs out of steps), and a
-    flat object whose `top` is below the plan's pad clearance is grasped FLAT_GRIP below its top
-    (the plan's clearance alone closes the fingers above a 1.8 cm box)."""
-    base = min(surface, max(surface + ELEVATED_LIFT, table + LIFT) - LIFT)
-    return min(base, top - FLAT_GRIP - PAD_CLEARANCE)
+    pick = first_pick(task)  # the hand turns for the first pick only (the plan holds one orientation)
+    if pick is None:
+        return {}, 0.0
+    obj, target = pick
+    seen = shift_privileged(obs, {}, start_surface(task, obs))
+    grasp = choose_grasp(obs, obj, float(grasp_point(seen, obj, np.zeros(2))[2]))
+    if grasp is None:
+        return {}, 0.0
+    return {obj: grasp.shift, target: grasp.shift}, grasp.yaw
 
 
 def shift_privileged(
@@ -196,6 +169,18 @@ def shift_privileged(
     return replace(obs, privileged=privileged)
 
 
+def origins_in_xy(obs: Observation, names) -> Observation:
+    """A copy of `obs` in which each of `names` with a body origin has that origin's xy as its
+    `{name}_pos` xy (height and size unchanged)."""
+    privileged = dict(obs.privileged)
+    for name in names:
+        if f"{name}_origin" in privileged:
+            pos = np.array(privileged[f"{name}_pos"], dtype=np.float64)
+            pos[:2] = np.asarray(privileged[f"{name}_origin"])[:2]
+            privileged[f"{name}_pos"] = pos
+    return replace(obs, privileged=privileged)
+
+
 class LiberoScriptedPolicy(ScriptedPolicy):
     """`ScriptedPolicy` with rim grasps for objects wider than the gripper (see module docstring)."""
 
@@ -206,11 +191,14 @@ class LiberoScriptedPolicy(ScriptedPolicy):
         self._shifts: dict[str, np.ndarray] | None = None
         self._table_z: float | None = None
         self._safe_z = 0.0
+        self._path_top: float | None = None  # see `carry_height`
+        self._hand_floor = np.inf  # the lowest height the hand can carry at (`hand_floor`)
         self._recent: list[np.ndarray] = []
 
     def reset(self, task: TaskSpec, seed: int) -> None:
         super().reset(task, seed)
         self._shifts = None  # decided on the first observation, then fixed for the episode
+        self._path_top, self._hand_floor = None, np.inf
         self._recent: list[np.ndarray] = []  # hand positions during the current descent
         self._grip_seen: list[float] = []  # gripper openings during the current grasp
 
@@ -224,9 +212,25 @@ class LiberoScriptedPolicy(ScriptedPolicy):
                 start_surface(self._task, obs), float(obs.privileged["table_z"][0]), pick_top(self._task, obs)
             )
             self._safe_z = max(self._table_z + LIFT, float(obs.eef_pos[2]))
+            pick = first_pick(self._task)
+            if pick is not None:
+                obj, target = pick
+                shift = self._shifts.get(obj, np.zeros(2))
+                start, end = (np.asarray(obs.privileged[f"{n}_pos"])[:2] + shift for n in pick)
+                self._path_top = path_top(obs, obj, target)
+                self._hand_floor = hand_floor(obs, start, end, finger_axis(self._home_quat), obj)
         self._end_stalled_descent(obs)
         self._hold_closing_grasp(obs)
-        seen = shift_privileged(obs, self._shifts, self._table_z)
+        move = self._moves[0] if self._moves else None
+        view = obs
+        if move is not None and move.name in PLACE_MOVES:
+            view = origins_in_xy(obs, self._task.subgoals[self._goal_idx].args)
+        table_z = self._table_z
+        if move is not None and move.name in CARRY_MOVES and self._path_top is not None:
+            obj = first_pick(self._task)[0]
+            low = carry_height(obs, obj, self._path_top, self._table_z + LIFT)
+            table_z = min(self._table_z + LIFT, max(low, self._hand_floor)) - LIFT
+        seen = shift_privileged(view, self._shifts, table_z)
         action = super().act(seen)
         move = self._moves[0] if self._moves else None  # the move this action came from
         if move is not None and move.name == "approach":

@@ -11,7 +11,7 @@ from scipy.optimize import linprog
 
 from sct_core.envs.base import ActionSpec, Observation, Subgoal, TaskSpec
 from sct_core.policies.libero_clearance import HAND_LOW, any_overlap, boxes_overlap, hand_box
-from sct_core.policies.libero_heights import CARRY_MARGIN, carry_height, hand_floor, path_top
+from sct_core.policies.libero_heights import CARRY_MARGIN, MIN_LIFT, carry_height, hand_floor, path_top
 from sct_core.policies.scripted import ScriptedPolicyConfig
 from sct_core.policies.scripted_libero import (
     GRASP_MAX_STEPS,
@@ -170,10 +170,12 @@ def test_path_top_counts_what_the_object_passes_over_not_what_stands_beside():
 
 def test_carry_height_adds_the_hang_and_keeps_under_the_plan():
     obs = _obs(_scene(bowl_pos=[0.1, 0.2, 1.0]), eef_pos=(0.1, 0.15, 1.03))  # the bowl's bottom 5.5 cm below
-    assert carry_height(obs, "bowl", TABLE + 0.02, TABLE + LIFT) == pytest.approx(
-        TABLE + 0.02 + 0.055 + CARRY_MARGIN
-    )
-    assert carry_height(obs, "bowl", TABLE + 0.3, TABLE + LIFT) == pytest.approx(TABLE + LIFT)
+    # over the path's highest top, or high enough above where it started, whichever is higher
+    expected = TABLE + 0.02 + CARRY_MARGIN + 0.055
+    assert carry_height(obs, "bowl", TABLE + 0.02, TABLE - 0.05, TABLE + LIFT) == pytest.approx(expected)
+    on_box = carry_height(obs, "bowl", TABLE + 0.02, TABLE + 0.05, TABLE + LIFT)  # it started on a box
+    assert on_box == pytest.approx(TABLE + 0.05 + MIN_LIFT + 0.055)
+    assert carry_height(obs, "bowl", TABLE + 0.3, TABLE, TABLE + LIFT) == pytest.approx(TABLE + LIFT)
 
 
 def test_hand_floor_rises_over_a_fixture_the_hand_would_sweep():

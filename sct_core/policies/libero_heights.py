@@ -19,6 +19,7 @@ ELEVATED_LIFT = 0.12  # carry height above a raised surface the object starts on
 FLAT_GRIP = 0.006  # a flat object (a cream cheese box) is grasped at least this far below its top
 # the carried object's bottom passes this far over the highest thing near its straight path
 CARRY_MARGIN = 0.03
+MIN_LIFT = 0.06  # and at least this far above the surface it started on
 PATH_SIDE = 0.01  # "near the path": within the object's own half width plus this
 PATH_SAMPLES = 40  # points along the path (~1 cm apart over a 40 cm carry)
 HAND_STEP = 0.01  # heights tried for the hand's path
@@ -80,15 +81,17 @@ def path_top(obs: Observation, obj: str, target: str) -> float:
     return top
 
 
-def carry_height(obs: Observation, obj: str, over: float, plan_height: float) -> float:
-    """Where the hand carries `obj`: CARRY_MARGIN above `over` (the `path_top`) plus how far the
-    object hangs below the hand now, but never higher than `plan_height` (the plan's own carry
-    height). The plan's 25 cm above the table took the hand to the edge of the arm's reach over a
-    far plate (the elbow straight; spatial task 6 state 6: the carry crawled and ran out of steps);
-    lower, the arm reaches further, and the lowering after it is shorter."""
+def carry_height(obs: Observation, obj: str, over: float, surface: float, plan_height: float) -> float:
+    """Where the hand carries `obj`: with the object's bottom CARRY_MARGIN above `over` (the
+    `path_top`) and MIN_LIFT above `surface` (where it started; the plan retries a pick that did
+    not raise the object 3 cm), given how far the object hangs below the hand now; never higher
+    than `plan_height` (the plan's own carry height). The plan's 25 cm above the table took the
+    hand to the edge of the arm's reach over a far plate (the elbow straight; spatial task 6 state
+    6: the carry crawled and ran out of steps); lower, the arm reaches further, and the lowering
+    after it is shorter."""
     p = obs.privileged
-    hang = float(obs.eef_pos[2] - (p[f"{obj}_pos"][2] - p[f"{obj}_half_size"][2]))
-    return min(plan_height, over + max(hang, 0.0) + CARRY_MARGIN)
+    hang = max(float(obs.eef_pos[2] - (p[f"{obj}_pos"][2] - p[f"{obj}_half_size"][2])), 0.0)
+    return min(plan_height, max(over + CARRY_MARGIN, surface + MIN_LIFT) + hang)
 
 
 def hand_floor(obs: Observation, start: np.ndarray, end: np.ndarray, axis: np.ndarray, obj: str) -> float:

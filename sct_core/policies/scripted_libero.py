@@ -193,6 +193,7 @@ class LiberoScriptedPolicy(ScriptedPolicy):
         self._safe_z = 0.0
         self._path_top: float | None = None  # see `carry_height`
         self._hand_floor = np.inf  # the lowest height the hand can carry at (`hand_floor`)
+        self._surface = 0.0  # what the object to pick starts on (`start_surface`)
         self._recent: list[np.ndarray] = []
 
     def reset(self, task: TaskSpec, seed: int) -> None:
@@ -218,6 +219,7 @@ class LiberoScriptedPolicy(ScriptedPolicy):
                 shift = self._shifts.get(obj, np.zeros(2))
                 start, end = (np.asarray(obs.privileged[f"{n}_pos"])[:2] + shift for n in pick)
                 self._path_top = path_top(obs, obj, target)
+                self._surface = start_surface(self._task, obs)
                 self._hand_floor = hand_floor(obs, start, end, finger_axis(self._home_quat), obj)
         self._end_stalled_descent(obs)
         self._hold_closing_grasp(obs)
@@ -228,7 +230,7 @@ class LiberoScriptedPolicy(ScriptedPolicy):
         table_z = self._table_z
         if move is not None and move.name in CARRY_MOVES and self._path_top is not None:
             obj = first_pick(self._task)[0]
-            low = carry_height(obs, obj, self._path_top, self._table_z + LIFT)
+            low = carry_height(obs, obj, self._path_top, self._surface, self._table_z + LIFT)
             table_z = min(self._table_z + LIFT, max(low, self._hand_floor)) - LIFT
         seen = shift_privileged(view, self._shifts, table_z)
         action = super().act(seen)

@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/expert.py --config expert            # all suites, 50 init states
     .venv/bin/python benchmarks/expert.py --config default --suites spatial --init-states 10
     MUJOCO_GL=egl .venv/bin/python benchmarks/expert.py --env libero --suites libero_spatial \
-        --json docs/results/libero_expert_spatial.json     # LIBERO: all 10 tasks x 50 stored states
+        --init-states 10 --json docs/results/libero_expert/libero_spatial.json  # LIBERO, states 0-9
+    MUJOCO_GL=egl .venv/bin/python benchmarks/expert.py --env libero --suites libero_spatial \
+        --tasks 5 --states 1 4 --trace --frames /tmp/frames   # one line per move, a PNG per move
 
 Each episode: reset(task, k), policy.reset(task, seed=k), act/step until the goal holds (success)
 or the task's step limit (failure). Rendering is off (the policy reads privileged state only).

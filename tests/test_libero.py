@@ -351,22 +351,17 @@ def test_plan_heights_start_from_the_surface_under_the_object():
 @pytest.mark.slow
 def test_stand_in_solves_a_spatial_task():
     """The expert stand-in puts the bowl on the plate on stored init states 0 and 1 of task 0
-    (benchmarks/libero_env.py reports the rate over all tasks and more init states)."""
+    (benchmarks/expert.py --env libero reports the rate over all tasks and more init states)."""
+    from test_libero_expert import expert_episode
+
     env = make_env("libero", "spatial", cameras=())  # state only: the policy reads privileged keys
     policy = LiberoScriptedPolicy(env.action_spec, ScriptedPolicyConfig.expert())
-    spec = env.tasks()[TASK]
     try:
         for init_state in (0, 1):
-            obs = env.reset(TASK, init_state)
-            policy.reset(spec, seed=init_state)
-            start_z = obs.privileged["akita_black_bowl_1_pos"][2]
-            peak = start_z
-            for _ in range(spec.max_steps):
-                obs = env.step(policy.act(obs))
-                peak = max(peak, obs.privileged["akita_black_bowl_1_pos"][2])
-                if env.goal_holds():
-                    break
-            assert env.goal_holds(), f"init state {init_state}: goal not reached in {spec.max_steps} steps"
-            assert peak - start_z > 0.1  # it was carried, not pushed onto the plate
+            reached, rise = expert_episode(env, policy, TASK, init_state)
+            assert reached, f"init state {init_state}: goal not reached in the step limit"
+            # carried, not pushed onto the plate: the expert carries as low as the path allows
+            # (the object's bottom 3 cm over the plate here), so it rises ~6 cm, not the old 25
+            assert rise > 0.04
     finally:
         env.close()

@@ -235,29 +235,36 @@ def test_grasp_lasts_while_the_fingers_close_and_ends_once_they_stop():
 # --- one real LIBERO episode --------------------------------------------------------------------
 
 
+def expert_episode(env, policy: LiberoScriptedPolicy, task_id: int, init_state: int) -> tuple[bool, float]:
+    """One first-success episode of the expert on a LIBERO env: (goal reached, how far the first
+    object to pick rose above where it started at its highest)."""
+    spec = env.tasks()[task_id]
+    obj = spec.subgoals[0].args[0]
+    obs = env.reset(task_id, init_state)
+    policy.reset(spec, seed=init_state)
+    start_z = peak = float(obs.privileged[f"{obj}_pos"][2])
+    for _ in range(spec.max_steps):
+        obs = env.step(policy.act(obs))
+        peak = max(peak, float(obs.privileged[f"{obj}_pos"][2]))
+        if env.goal_holds():
+            break
+    return env.goal_holds(), peak - start_z
+
+
 @pytest.mark.libero
 @pytest.mark.slow
 def test_expert_puts_the_leaning_bowl_from_the_ramekin_on_the_plate():
     """libero_spatial task 5, init state 1: the bowl tips off the ramekin to ~50 deg as the scene
     settles, the rim grasp carries it tilted, and only placing by body origins (what LIBERO's `on`
-    tests) puts it within 3 cm of the plate's (before: 3/10 of states 0-9, this one failed)."""
+    tests) puts it within 3 cm of the plate's (at 6ec60ee: 3/10 of states 0-9, this one failed)."""
     pytest.importorskip("libero.libero", reason="needs the [libero] extra")
     from sct_core.envs.factory import make_env
 
     env = make_env("libero", "spatial", cameras=())
     try:
         policy = LiberoScriptedPolicy(env.action_spec, ScriptedPolicyConfig.expert())
-        spec = env.tasks()[5]
-        obs = env.reset(5, 1)
-        policy.reset(spec, seed=1)
-        start_z = obs.privileged["akita_black_bowl_1_pos"][2]
-        peak = start_z
-        for _ in range(spec.max_steps):
-            obs = env.step(policy.act(obs))
-            peak = max(peak, obs.privileged["akita_black_bowl_1_pos"][2])
-            if env.goal_holds():
-                break
-        assert env.goal_holds(), "the bowl is not on the plate after 220 steps"
-        assert peak - start_z > 0.03  # carried, not pushed
+        reached, rise = expert_episode(env, policy, 5, 1)
+        assert reached, "the bowl is not on the plate after 220 steps"
+        assert rise > 0.03  # carried (the plan's own lift check), not pushed
     finally:
         env.close()

@@ -13,6 +13,12 @@ box), so the plan's heights are measured from the surface under the object to pi
 table; and fixtures (the wooden cabinet) stand near the objects but are not in the plan, so the
 `approach` move first rises to carry height, crosses over at that height and only then lets the
 plan descend (the plan's straight diagonal approach otherwise drives the hand into the cabinet).
+
+And four more (docs/libero.md lists what each fixed): the rim grasp's hand must clear every geom
+box on its way down (`libero_clearance`); the grasp lasts until the fingers stop closing (LIBERO's
+gripper ramps); while placing, the object and target are aligned by their body origins (what
+LIBERO's `on`/`in` test), not their box centres; and the lift and carry go only as high as the
+path needs (`libero_heights`), never above the plan's own carry height.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from sct_core.episode_memory import NO_PARTS
 from sct_core.evaluation.jobs import EpisodeJob, task_subset
 from sct_core.evaluation.results import ResultsStore, result_to_json
 from sct_core.memory import ExperienceMemory
@@ -71,7 +72,10 @@ class RowRun:
                 if prev is not None and prev["outcome"] == "error" and not self.keep_errors:
                     prev = None
                 delta = self.store.load_pending(job.episode_id) if prev is not None else None
-                if prev is not None and (self.frozen or prev["outcome"] != "success" or delta is not None):
+                # a success's delta was saved unless the row keeps none of it (frozen, or its modules
+                # read no memory): only a lost delta makes the episode run again
+                kept = not self.frozen and job.memory != NO_PARTS
+                if prev is not None and (not kept or prev["outcome"] != "success" or delta is not None):
                     deltas[job.episode_id] = delta or ExperienceMemory()
                     done[job.episode_id] = prev
                     on_result(prev, False)

@@ -78,7 +78,12 @@ def recording(tmp_path_factory):
 def test_replay_web_leaves_no_viewer_running_when_stopped(recording, sig):
     port = free_port_pair()
     cmd = [sys.executable, "-m", "sct_core.cli", "replay", str(recording), "--web", "--web-port", str(port)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a run started in the background by a non-interactive shell inherits SIGINT ignored (so
+    # would the command): give the child the default Ctrl+C a terminal user's command has
+    restore = lambda: signal.signal(signal.SIGINT, signal.default_int_handler)  # noqa: E731
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore
+    )
     try:
         with selectors.DefaultSelector() as ready:  # never block the test on a silent command
             ready.register(proc.stdout, selectors.EVENT_READ)

@@ -12,12 +12,15 @@ by then cannot be."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sct_core.features import LazyFeature
 from sct_core.memory import ExperienceMemory
+
+if TYPE_CHECKING:
+    from sct_core.config import SCTConfig
 
 
 @dataclass(frozen=True)
@@ -31,8 +34,8 @@ class MemoryParts:
     images: bool = True
 
     @classmethod
-    def read_by(cls, config: Any) -> MemoryParts:
-        """The parts the modules `config` (an `SCTConfig`) switches on read: B the pairs, C the
+    def read_by(cls, config: SCTConfig) -> MemoryParts:
+        """The parts the modules `config` switches on read: B the pairs, C the
         images (the gates read no memory)."""
         return cls(pairs=bool(config.module_ab), images=bool(config.module_c))
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from sct_core.config import SCTConfig
 from sct_core.envs.base import Env, Observation, SnapshotUnsupported, find_task
+from sct_core.episode_memory import ALL_PARTS, MemoryParts
 from sct_core.episode_results import Finishing, initial_frame
 from sct_core.episode_states import RecordedStates
 from sct_core.memory import ExperienceMemory
@@ -123,7 +124,7 @@ class RecordedEpisode(Finishing):
             self.step()
         return self.result
 
-    def memory_delta(self, parts=None) -> ExperienceMemory:
+    def memory_delta(self, parts: MemoryParts = ALL_PARTS) -> ExperienceMemory:
         """A replay adds nothing to the memory (the run that was recorded already did)."""
         return ExperienceMemory()
 

@@ -14,6 +14,7 @@ import io
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 from pathlib import Path
@@ -26,7 +27,7 @@ from PIL import Image
 
 import sct_core.data.collect as collect_module
 from sct_core.data.collect import CollectArgs, collect, rollout
-from sct_core.data.dataset import load_demos, read_tasks
+from sct_core.data.dataset import load_demos, read_failures, read_tasks
 from sct_core.data.lerobot_v3 import DatasetWriter, read_committed
 from sct_core.data.schema import VIDEO_KEYS, DatasetError
 
@@ -212,6 +213,41 @@ def test_an_interrupted_collection_resumes_to_the_same_dataset(data, tmp_path, m
         json.loads((out / "meta" / "stats.json").read_text()).keys()
         == json.loads((data / "meta" / "stats.json").read_text()).keys()
     )
+
+
+def test_two_workers_collect_the_same_dataset_as_one(data, tmp_path):
+    out = tmp_path / "two-workers"
+    collect(CollectArgs(out=out, episodes_per_file=2, workers=2, **ARGS))
+    rows, fresh_rows = read_committed(out, _info(out)), read_committed(data, _info(data))
+    assert [(r["task_index"], r["init_state"]) for r in rows] == [
+        (r["task_index"], r["init_state"]) for r in fresh_rows
+    ]
+    ours, fresh = load_demos(out, progress=False), load_demos(data, progress=False)
+    np.testing.assert_array_equal(ours.action, fresh.action)
+    np.testing.assert_array_equal(ours.images["agentview"], fresh.images["agentview"])
+
+
+def test_sigterm_keeps_the_finished_episodes_and_a_rerun_resumes(tmp_path):
+    out = tmp_path / "terminated"
+    cmd = [str(ROOT / ".venv" / "bin" / "vla-sct"), "collect", "--out", str(out), "--tasks", "0-0"]
+    cmd += ["--init-states", "10-29", "--image-size", str(SIZE), "--render-size", str(RENDER)]
+    cmd += ["--episodes-per-file", "50"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    seen = ""
+    while "ok=1" not in seen:  # the progress bar: one episode is finished (none committed yet)
+        char = proc.stderr.read(1)
+        assert char, seen
+        seen += char
+    proc.send_signal(signal.SIGTERM)
+    err = seen + proc.communicate(timeout=60)[1]
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "stopped by SIGTERM" in err
+    kept = _info(out)["total_episodes"]
+    assert 1 <= kept < 20  # what finished before the signal was committed though no file was full
+    subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
+    tried = [r["init_state"] for r in read_committed(out, _info(out))]
+    tried += [r["init_state"] for r in read_failures(out)]  # an expert failure is not run again either
+    assert sorted(tried) == list(range(10, 30))  # each state exactly once
 
 
 def _old_layout(folder: Path, frames: int = 5) -> dict:

@@ -61,6 +61,9 @@ class CollectArgs:
     episodes_per_file: int = 50
     """successful episodes per commit (one data, episodes and video file each): a killed collection
     loses at most this many"""
+    workers: int = 1
+    """episodes run at once, each in its own process (one per core: a LIBERO episode is bound by its
+    renderer on one core)"""
 
 
 def parse_range(text: str, name: str) -> range:
@@ -143,8 +146,9 @@ def rollout(env, policy, task, init_state: int, seed: int, image_size: int) -> d
 
 def collect(args: CollectArgs) -> Path:
     """Collect (or resume) the dataset `args.out`; returns its folder."""
+    from sct_core.data.collect_pool import RolloutJob, RolloutSetup, rollouts
     from sct_core.envs.factory import make_env
-    from sct_core.policies.scripted import ScriptedPolicyConfig
+    from sct_core.evaluation.interruption import on_signals
     from sct_core.records import episode_seed
 
     args = replace(args, suite=args.suite or "spatial")
@@ -173,26 +177,28 @@ def collect(args: CollectArgs) -> Path:
         writer = open_writer(out, vla_sct, env.tasks(), round(1.0 / env.action_spec.control_dt))
         done = done_pairs(out, writer.committed)
         jobs = [(t, s) for t in tasks for s in states if (t.task_id, s) not in done]
-        policy = expert_policy(args.env, env.action_spec, ScriptedPolicyConfig.expert())
+        setup = RolloutSetup(args.env, args.suite, args.render_size, args.image_size)
+        seeds = [episode_seed(args.suite, t.task_id, s, args.seed) for t, s in jobs]
+        todo = [RolloutJob(t.task_id, s, seed) for (t, s), seed in zip(jobs, seeds, strict=True)]
         n_ok = 0
         try:
-            bar = tqdm(jobs, desc=f"collect {args.suite}", unit="episode")
-            for task, state in bar:
-                seed = episode_seed(args.suite, task.task_id, state, args.seed)
-                episode = rollout(env, policy, task, state, seed, args.image_size)
-                if episode is None:
-                    append_failure(out, {"task_index": task.task_id, "init_state": state, "seed": seed})
-                    continue
-                extra = {"task_index": task.task_id, "init_state": state, "seed": seed}
-                writer.add_episode(
-                    episode["images"], episode["state"], episode["action"], task.task_id, extra
-                )
-                n_ok += 1
-                bar.set_postfix(ok=n_ok)
-                if len(writer.pending.episodes) >= args.episodes_per_file:
-                    writer.commit()
+            bar = tqdm(total=len(todo), desc=f"collect {args.suite}", unit="episode")
+            with on_signals():  # SIGTERM, like Ctrl-C, keeps the finished episodes
+                for job, episode in rollouts(setup, todo, args.workers, env):
+                    bar.update()
+                    extra = {"task_index": job.task_id, "init_state": job.init_state, "seed": job.seed}
+                    if episode is None:
+                        append_failure(out, extra)
+                        continue
+                    writer.add_episode(
+                        episode["images"], episode["state"], episode["action"], job.task_id, extra
+                    )
+                    n_ok += 1
+                    bar.set_postfix(ok=n_ok)
+                    if len(writer.pending.episodes) >= args.episodes_per_file:
+                        writer.commit()
         finally:
-            writer.commit()  # also on Ctrl-C: the finished episodes are kept
+            writer.commit()  # also on Ctrl-C / SIGTERM: the finished episodes are kept
     finally:
         env.close()
     return out
@@ -219,9 +225,10 @@ def done_pairs(out: Path, committed: list[dict]) -> set[tuple[int, int]]:
 
 def main(argv: list[str], prog: str) -> int:
     args = tyro.cli(CollectArgs, args=argv, prog=prog)
-    if args.episodes_per_file < 1:
-        print(f"{prog}: episodes_per_file must be >= 1, got {args.episodes_per_file}", file=sys.stderr)
-        return 2
+    for name in ("episodes_per_file", "workers"):
+        if getattr(args, name) < 1:
+            print(f"{prog}: {name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
+            return 2
     if args.from_hdf5:
         from sct_core.data import libero_hdf5
 
@@ -233,11 +240,16 @@ def main(argv: list[str], prog: str) -> int:
             print(f"{prog}: {exc}", file=sys.stderr)
             return 2
         return libero_hdf5.main(hdf5, prog)
+    from sct_core.evaluation.interruption import Interrupted
+
     try:
         out = collect(args)
     except ValueError as exc:  # a bad range or dataset folder (DatasetError): one line
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
+    except Interrupted as exc:
+        print(f"{prog}: stopped by {exc}; the finished episodes are kept: rerun to resume", file=sys.stderr)
+        return 128 + exc.signum
     from sct_core.data.dataset import describe
 
     print(describe(out))

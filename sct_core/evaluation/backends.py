@@ -35,7 +35,7 @@ class InlineBackend:
         pass
 
 
-def _share_cores(workers: int) -> None:
+def share_cores(workers: int) -> None:
     """Environment for worker processes, read at their start: one-threaded BLAS (the mat-vecs are
     small), and Mesa llvmpipe's rasteriser threads and torch's intra-op threads split between the
     workers so that W renderers and W policies do not each spread over every core (a torch policy
@@ -46,7 +46,7 @@ def _share_cores(workers: int) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", share)
 
 
-def _start_worker(parent_pid: int) -> None:
+def start_worker(parent_pid: int) -> None:
     """Workers leave Ctrl+C to the main process (which stops them), instead of each printing a
     KeyboardInterrupt traceback, and end when it is killed (`parent_watch`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -57,7 +57,7 @@ class PoolBackend:
     """A pool of `workers` spawned processes (spawn: no MuJoCo/EGL state is forked)."""
 
     def __init__(self, workers: int) -> None:
-        _share_cores(workers)
+        share_cores(workers)
         self._workers = workers
         self._pool = self._start()
 
@@ -65,7 +65,7 @@ class PoolBackend:
         return ProcessPoolExecutor(
             max_workers=self._workers,
             mp_context=multiprocessing.get_context("spawn"),
-            initializer=_start_worker,
+            initializer=start_worker,
             initargs=(os.getpid(),),
         )
 
@@ -111,7 +111,7 @@ class RayBackend:
         self._ray = ray
         self._owns = not ray.is_initialized()
         if self._owns:
-            _share_cores(workers)
+            share_cores(workers)
             # Ray's C++ failure handler claims SIGTERM and, on shutdown, resets it to the default
             # action, under our handlers: a second Ctrl+C while the workers stop would then kill
             # the run before it can say what it saved.

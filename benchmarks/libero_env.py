@@ -46,6 +46,12 @@ def _timed(fn):
     return out, time.perf_counter() - t0
 
 
+def _read_all(obs) -> None:
+    """Read every camera's frame: the env renders a frame only when it is read."""
+    for img in obs.images.values():
+        assert img.ndim == 3
+
+
 def speed_table(args: Args) -> None:
     import numpy as np
     from PIL import Image
@@ -58,6 +64,8 @@ def speed_table(args: Args) -> None:
         ("agentview, 256 -> 224 (OpenVLA)", {"cameras": ("agentview",)}),
         ("agentview, rendered at 224", {"cameras": ("agentview",), "openvla_preprocessing": False}),
         ("agentview + wrist, full quality", {"cameras": ("agentview", "wrist"), "render_quality": "full"}),
+        ("agentview + wrist, rendered at 64", {"cameras": ("agentview", "wrist"), "image_size": 64,
+                                               "openvla_preprocessing": False}),
         ("no camera (state only)", {"cameras": ()}),
     ):
         env, t_ctor = _timed(lambda kw=kw: LiberoEnv(args.suite, **kw))
@@ -67,7 +75,7 @@ def speed_table(args: Args) -> None:
         actions = np.concatenate(
             [rng.uniform(-0.5, 0.5, (args.speed_steps, 6)), -np.ones((args.speed_steps, 1))], 1
         )
-        _, t_steps = _timed(lambda env=env, actions=actions: [env.step(a) for a in actions])
+        _, t_steps = _timed(lambda env=env, actions=actions: [_read_all(env.step(a)) for a in actions])
         rows.append((label, t_ctor + t_first, float(np.mean(resets)), args.speed_steps / t_steps))
         if args.frame and kw.get("cameras") == ("agentview", "wrist") and "render_quality" not in kw:
             obs = env.reset(0, 0)

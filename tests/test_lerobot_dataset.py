@@ -27,7 +27,7 @@ from PIL import Image
 
 import sct_core.data.collect as collect_module
 from sct_core.data.collect import CollectArgs, collect, rollout
-from sct_core.data.dataset import load_demos, read_failures, read_tasks
+from sct_core.data.dataset import expert_table, load_demos, read_failures, read_tasks
 from sct_core.data.lerobot_v3 import DatasetWriter, read_committed
 from sct_core.data.schema import VIDEO_KEYS, DatasetError
 
@@ -248,6 +248,18 @@ def test_sigterm_keeps_the_finished_episodes_and_a_rerun_resumes(tmp_path):
     tried = [r["init_state"] for r in read_committed(out, _info(out))]
     tried += [r["init_state"] for r in read_failures(out)]  # an expert failure is not run again either
     assert sorted(tried) == list(range(10, 30))  # each state exactly once
+
+
+def test_the_expert_table_counts_committed_episodes_and_failures(data, tmp_path):
+    folder = tmp_path / "copy"
+    shutil.copytree(data, folder)
+    before = read_failures(folder)
+    collect_module.append_failure(folder, {"task_index": 0, "init_state": 99, "seed": 0})
+    ok = _info(folder)["total_episodes"]
+    lengths = [r["length"] for r in read_committed(folder, _info(folder))]
+    row = expert_table(folder).splitlines()[2]
+    lost = ", ".join(str(s) for s in sorted([r["init_state"] for r in before] + [99]))
+    assert row == f"| 0 | {ok}/{ok + len(before) + 1} | {np.mean(lengths):.0f} | {lost} |"
 
 
 def _old_layout(folder: Path, frames: int = 5) -> dict:

@@ -250,7 +250,8 @@ def main(argv: list[str], prog: str) -> int:
     except Interrupted as exc:
         print(f"{prog}: stopped by {exc}; the finished episodes are kept: rerun to resume", file=sys.stderr)
         return 128 + exc.signum
-    from sct_core.data.dataset import describe
+    from sct_core.data.dataset import describe, expert_table
 
     print(describe(out))
+    print(expert_table(out))  # a rerun of a finished collection prints just these
     return 0

@@ -222,3 +222,24 @@ def describe(folder: str | Path) -> str:
         f"(rendered at {vla['render_size']}), LeRobotDataset {info['codebase_version']} "
         f"({vla['vcodec']} video, {info['fps']} fps)"
     )
+
+
+def expert_table(folder: str | Path) -> str:
+    """Markdown: the expert's success per task in this collection (committed episodes and
+    `meta/failed_attempts.jsonl`), with the failed init states and the mean successful length."""
+    from sct_core.data.lerobot_v3 import read_committed
+
+    folder = Path(folder)
+    rows = read_committed(folder, read_info(folder, convert=False))
+    failed = read_failures(folder)
+    tasks = sorted({int(r["task_index"]) for r in rows} | {int(r["task_index"]) for r in failed})
+    lines = ["| task | success | mean steps to success | failed init states |", "|---:|---:|---:|---|"]
+    for t in tasks:
+        lengths = [int(r["length"]) for r in rows if int(r["task_index"]) == t]
+        lost = sorted(int(r["init_state"]) for r in failed if int(r["task_index"]) == t)
+        mean = f"{np.mean(lengths):.0f}" if lengths else "-"
+        n = len(lengths) + len(lost)
+        lines.append(f"| {t} | {len(lengths)}/{n} | {mean} | {', '.join(map(str, lost)) or '-'} |")
+    n_ok, n_all = len(rows), len(rows) + len(failed)
+    lines.append(f"\noverall: {n_ok}/{n_all} = {100 * n_ok / max(n_all, 1):.1f} %")
+    return "\n".join(lines)

@@ -35,4 +35,4 @@ def test_the_table_adds_up_to_the_summary_rows():
     assert names and set(names) == set(totals)
     for name, cell in zip(names, cells, strict=True):
         assert cell.split(" ")[0] == f"{totals[name][0]}/{totals[name][1]}", name
-    assert len([line for line in lines if line.startswith("| spatial |")]) == 10  # one line per task
+    assert len([line for line in lines if line.startswith("| spatial |")]) == 8  # the suite's 8 tasks

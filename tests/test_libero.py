@@ -365,3 +365,24 @@ def test_stand_in_solves_a_spatial_task():
             assert rise > 0.04
     finally:
         env.close()
+
+
+def test_the_shipped_libero_checkpoint_is_picked_by_suite_and_plays_a_real_episode():
+    """`--policy tinyvla --env libero --suite libero_spatial` finds models/tinyvla-libero_spatial
+    (<= 20 MB, LIBERO's action statistics) and acts in a LIBERO scene through the eval stack."""
+    import json
+
+    from sct_core.policies.factory import tinyvla_checkpoint
+    from sct_core.stack import PolicySpec, RunSpec, build_stack
+
+    folder = tinyvla_checkpoint("libero_spatial")
+    assert sum(f.stat().st_size for f in folder.iterdir() if f.name != "train_state.pt") <= 20e6
+    assert list(json.loads((folder / "config.json").read_text())["norm_stats"]) == ["libero_spatial"]
+    spec = RunSpec(
+        env="libero", suite="spatial", policy=PolicySpec(name="tinyvla"), modules="none", record="none",
+        max_steps=12,
+    )
+    with build_stack(spec) as stack:
+        assert stack.policy.name == "tinyvla"
+        result = stack.episode(0, 0, seed=0).run()
+    assert result.outcome == "failure" and result.steps == 12, result  # 12 steps cannot place the bowl

@@ -306,7 +306,7 @@ def test_integrated_gradients_are_complete(ckpt):
     assert float(attribution.sum()) == pytest.approx(gap, rel=0.05, abs=1e-3)
 
 
-@pytest.mark.parametrize("suite", ["spatial", "object", "goal", "long"])
+@pytest.mark.parametrize("suite", ["spatial", "object", "goal", "long", "libero_spatial", "libero_object"])
 def test_shipped_checkpoints_carry_the_current_model_code(suite):
     """A remote-code checkpoint loads its own copy of the model code (`save_pretrained` writes it):
     the shipped copies must be the package's, or `AutoModel` would run other code than the tests."""

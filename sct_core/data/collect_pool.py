@@ -48,7 +48,8 @@ def _build(setup: RolloutSetup, env=None) -> dict:
     if env is None:
         env = make_env(setup.env, setup.suite, image_size=setup.render_size, cameras=CAMERAS)
     policy = expert_policy(setup.env, env.action_spec, ScriptedPolicyConfig.expert())
-    return {"env": env, "policy": policy, "tasks": env.tasks(), "image_size": setup.image_size}
+    tasks = {t.task_id: t for t in env.tasks()}
+    return {"env": env, "policy": policy, "tasks": tasks, "image_size": setup.image_size}
 
 
 def _init(setup: RolloutSetup, parent_pid: int) -> None:
@@ -75,8 +76,11 @@ def rollouts(
         raise ValueError(f"workers must be >= 1, got {workers}")
     if workers == 1 or len(jobs) <= 1:
         _WORKER.update(_build(setup, env))
-        for job in jobs:
-            yield job, _run(job)
+        try:
+            for job in jobs:
+                yield job, _run(job)
+        finally:
+            _WORKER.clear()  # the env stays the caller's to close
         return
     from sct_core.evaluation.backends import share_cores
 

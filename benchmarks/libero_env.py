@@ -64,8 +64,10 @@ def speed_table(args: Args) -> None:
         ("agentview, 256 -> 224 (OpenVLA)", {"cameras": ("agentview",)}),
         ("agentview, rendered at 224", {"cameras": ("agentview",), "openvla_preprocessing": False}),
         ("agentview + wrist, full quality", {"cameras": ("agentview", "wrist"), "render_quality": "full"}),
-        ("agentview + wrist, rendered at 64", {"cameras": ("agentview", "wrist"), "image_size": 64,
-                                               "openvla_preprocessing": False}),
+        (
+            "agentview + wrist, rendered at 64",
+            {"cameras": ("agentview", "wrist"), "image_size": 64, "openvla_preprocessing": False},
+        ),
         ("no camera (state only)", {"cameras": ()}),
     ):
         env, t_ctor = _timed(lambda kw=kw: LiberoEnv(args.suite, **kw))

@@ -50,7 +50,9 @@ def per_task_table(episodes: list[dict], rows: list[str] | None = None) -> str:
 
     lines = ["| suite | task | " + " | ".join(names) + " |", "|---|---:|" + "---|" * len(names)]
     for suite, task in keys:
-        lines.append(f"| {suite} | {task} | " + " | ".join(cell(counts[(r, suite, task)]) for r in names) + " |")
+        lines.append(
+            f"| {suite} | {task} | " + " | ".join(cell(counts[(r, suite, task)]) for r in names) + " |"
+        )
     totals = [sum((counts[(r, s, t)] for s, t in keys), []) for r in names]
     lines.append("| all | | " + " | ".join(cell(xs) for xs in totals) + " |")
     lines.append(f"\nsuccess k/n [95 % Wilson interval, %]; error episodes left out: {errors}")

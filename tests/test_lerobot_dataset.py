@@ -26,6 +26,7 @@ import pytest
 from PIL import Image
 
 import sct_core.data.collect as collect_module
+import sct_core.data.expert_rollout as expert_rollout
 from sct_core.data.collect import CollectArgs, collect, rollout
 from sct_core.data.dataset import expert_table, load_demos, read_failures, read_tasks
 from sct_core.data.lerobot_v3 import DatasetWriter, read_committed
@@ -180,7 +181,7 @@ def test_train_reads_the_dataset(data, tmp_path):
 
 def test_an_interrupted_collection_resumes_to_the_same_dataset(data, tmp_path, monkeypatch):
     out, calls = tmp_path / "resumed", []
-    real = collect_module.rollout
+    real = expert_rollout.rollout
 
     def killed_on_the_second(*args):
         calls.append(args[3])
@@ -188,7 +189,7 @@ def test_an_interrupted_collection_resumes_to_the_same_dataset(data, tmp_path, m
             raise KeyboardInterrupt
         return real(*args)
 
-    monkeypatch.setattr(collect_module, "rollout", killed_on_the_second)
+    monkeypatch.setattr(expert_rollout, "rollout", killed_on_the_second)
     with pytest.raises(KeyboardInterrupt):
         collect(CollectArgs(out=out, episodes_per_file=2, **ARGS))
     assert _info(out)["total_episodes"] == 1  # the finished episode was committed on the way out

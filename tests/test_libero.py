@@ -379,7 +379,11 @@ def test_the_shipped_libero_checkpoint_is_picked_by_suite_and_plays_a_real_episo
     assert sum(f.stat().st_size for f in folder.iterdir() if f.name != "train_state.pt") <= 20e6
     assert list(json.loads((folder / "config.json").read_text())["norm_stats"]) == ["libero_spatial"]
     spec = RunSpec(
-        env="libero", suite="spatial", policy=PolicySpec(name="tinyvla"), modules="none", record="none",
+        env="libero",
+        suite="spatial",
+        policy=PolicySpec(name="tinyvla"),
+        modules="none",
+        record="none",
         max_steps=12,
     )
     with build_stack(spec) as stack:

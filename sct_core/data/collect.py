@@ -22,12 +22,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
-import numpy as np
 import tyro
 from tqdm import tqdm
 
+from sct_core.data.expert_rollout import expert_policy, rollout  # noqa: F401 (the collect API)
 from sct_core.data.schema import CAMERAS, FAILED_PATH, INFO_PATH, OLD_FORMAT, DatasetError
-from sct_core.data.writing import open_writer, resize_like_processor
+from sct_core.data.writing import open_writer
 
 
 @dataclass
@@ -122,28 +122,6 @@ def append_failure(out: Path, line: dict) -> None:
         os.fsync(f.fileno())
 
 
-def rollout(env, policy, task, init_state: int, seed: int, image_size: int) -> dict | None:
-    """One expert episode as arrays (None if it did not succeed within the task's step limit)."""
-    obs = env.reset(task.task_id, init_state)
-    policy.reset(task, seed)
-    images: dict[str, list] = {c: [] for c in CAMERAS}
-    state, actions = [], []
-    for _ in range(task.max_steps):
-        action = np.asarray(policy.act(obs), np.float32)
-        state.append(np.r_[obs.eef_pos, obs.eef_quat, obs.gripper].astype(np.float32))
-        actions.append(action)
-        for cam in CAMERAS:
-            images[cam].append(resize_like_processor(obs.images[cam], image_size))
-        obs = env.step(action)
-        if env.goal_holds():
-            return {
-                "images": {c: np.stack(v) for c, v in images.items()},
-                "state": np.stack(state),
-                "action": np.stack(actions),
-            }
-    return None
-
-
 def collect(args: CollectArgs) -> Path:
     """Collect (or resume) the dataset `args.out`; returns its folder."""
     from sct_core.data.collect_pool import RolloutJob, RolloutSetup, rollouts
@@ -202,17 +180,6 @@ def collect(args: CollectArgs) -> Path:
     finally:
         env.close()
     return out
-
-
-def expert_policy(env: str, action_spec, config):
-    """The scripted stand-in of `env` (LIBERO's adapts it to LIBERO's objects)."""
-    if env == "libero":
-        from sct_core.policies.scripted_libero import LiberoScriptedPolicy
-
-        return LiberoScriptedPolicy(action_spec, config)
-    from sct_core.policies.scripted import ScriptedPolicy
-
-    return ScriptedPolicy(action_spec, config)
 
 
 def done_pairs(out: Path, committed: list[dict]) -> set[tuple[int, int]]:

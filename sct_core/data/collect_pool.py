@@ -26,7 +26,9 @@ class RolloutSetup:
 
     def __post_init__(self) -> None:
         if self.render_size < 1 or self.image_size < 1:
-            raise ValueError(f"render and image sizes must be >= 1, got {self.render_size}, {self.image_size}")
+            raise ValueError(
+                f"render and image sizes must be >= 1, got {self.render_size}, {self.image_size}"
+            )
 
 
 @dataclass(frozen=True)
@@ -40,7 +42,7 @@ _WORKER: dict = {}  # this worker process's env, expert and tasks (set by `_init
 
 
 def _build(setup: RolloutSetup, env=None) -> dict:
-    from sct_core.data.collect import expert_policy
+    from sct_core.data.expert_rollout import expert_policy
     from sct_core.data.schema import CAMERAS
     from sct_core.envs.factory import make_env
     from sct_core.policies.scripted import ScriptedPolicyConfig
@@ -60,11 +62,11 @@ def _init(setup: RolloutSetup, parent_pid: int) -> None:
 
 
 def _run(job: RolloutJob) -> dict | None:
-    from sct_core.data.collect import rollout
+    from sct_core.data import expert_rollout  # the module's attribute: tests replace it
 
     w = _WORKER
     task = w["tasks"][job.task_id]
-    return rollout(w["env"], w["policy"], task, job.init_state, job.seed, w["image_size"])
+    return expert_rollout.rollout(w["env"], w["policy"], task, job.init_state, job.seed, w["image_size"])
 
 
 def rollouts(

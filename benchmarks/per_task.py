@@ -11,19 +11,21 @@ failure of the policy), and their number is printed under the table.
 from __future__ import annotations
 
 import argparse
-import gzip
-import json
 from collections import defaultdict
 from pathlib import Path
 
 
 def read_episodes(folder: Path) -> list[dict]:
-    gz, plain = folder / "episodes.jsonl.gz", folder / "episodes.jsonl"
-    if gz.exists():
-        with gzip.open(gz, "rt") as f:
-            return [json.loads(line) for line in f if line.strip()]
-    if plain.exists():
-        return [json.loads(line) for line in plain.read_text().splitlines() if line.strip()]
+    """A result folder's episodes (`vla-sct report`'s reader), or an eval output folder's, the last
+    line per episode (a resumed run writes an episode again when it re-runs it)."""
+    from sct_core.evaluation.report import read_episodes as read_result_episodes
+    from sct_core.evaluation.results import ResultsStore
+    from sct_core.evaluation.rounds import latest_per_episode
+
+    if (folder / "episodes.jsonl.gz").exists():
+        return read_result_episodes(folder)
+    if (folder / "episodes.jsonl").exists():
+        return latest_per_episode(ResultsStore(folder).read_episodes())
     raise SystemExit(f"per_task: {folder} has no episodes.jsonl(.gz)")
 
 
